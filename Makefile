@@ -1,0 +1,36 @@
+# psvh — the two commands a newcomer needs: `make run` and `make test`.
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.psvh-installed
+TORCH_CPU ?= torch==2.13.0
+ARGS   ?=
+
+.PHONY: install run test ablations bench clean
+
+$(PY):
+	$(PYTHON) -m venv $(VENV)
+
+# CPU torch goes in first where no torch is present: an unpinned torch would pull a CUDA build of several GB.
+$(STAMP): pyproject.toml | $(PY)
+	@$(PY) -c "import torch" 2>/dev/null || $(PY) -m pip install -q "$(TORCH_CPU)"
+	$(PY) -m pip install -q -e ".[dev]"
+	@touch $(STAMP)
+
+install: $(STAMP)
+
+run: $(STAMP)
+	$(PY) -m psvh.run +stage=finetune $(ARGS)
+
+test: $(STAMP)
+	$(PY) -m pytest -q $(ARGS)
+
+ablations: $(STAMP)
+	$(PY) -m psvh.ablations $(ARGS)
+
+bench: $(STAMP)
+	$(PY) -m psvh.bench $(ARGS)
+
+clean:
+	rm -rf outputs/* .pytest_cache
+	@touch outputs/.gitkeep
