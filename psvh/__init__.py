@@ -1,0 +1,8 @@
+"""psvh: single-view 3D reconstruction with a probabilistic single-view visual hull (Wang et al., AAAI 2019).
+
+Layout follows the method: ``psvh.data`` (R2N2 reading, generation) → ``psvh.nets`` (V/S/P/R-Net)
+→ ``psvh.hull`` (PSVH layer) → ``psvh.stages`` (LightningModules) → ``psvh.evaluation``.
+Conventions (frames, units, voxel axes) are stated once, in :mod:`psvh.geometry`.
+"""
+
+__version__ = "0.1.0"
