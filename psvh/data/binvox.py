@@ -14,13 +14,14 @@ from __future__ import annotations
 
 import io
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from trimesh.exchange.binvox import binvox_bytes, parse_binvox
 from trimesh.voxel.runlength import dense_to_rle, rle_to_dense
+
+from psvh.io import atomic_write_bytes
 
 
 class BinvoxError(ValueError):
@@ -98,14 +99,4 @@ def binvox_to_bytes(occupancy: np.ndarray, translate, scale: float) -> bytes:
 
 def write_binvox(path: str | os.PathLike, occupancy: np.ndarray, translate, scale: float) -> None:
     """Write a binvox file atomically (temp file + rename), R2N2 axis order and header convention."""
-    path = Path(path)
-    data = binvox_to_bytes(occupancy, translate, scale)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write_bytes(path, binvox_to_bytes(occupancy, translate, scale))
