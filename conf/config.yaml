@@ -1,0 +1,27 @@
+# psvh main config. Compose with `python -m psvh.run +stage=<coarse|refine|finetune|eval> [group=choice ...]`.
+# One group per concern; every object is built with `_target_` + hydra.utils.instantiate.
+defaults:
+  - _self_
+  - paths: default
+  - data: synthetic
+  - model: cpu
+  - hull: default
+  - ablation: full
+  - training: default
+  - trainer: cpu
+  - logger: csv
+  - callbacks: default
+  - experiment: null
+
+seed: 0                 # seeds data generation, augmentation and initialisation
+evaluate: true          # evaluate the last stage on the test split and write metrics.json
+
+hydra:
+  run:
+    dir: ${paths.output_root}/runs/${oc.select:stage.name,none}/${ablation.name}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: ${paths.output_root}/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}_${ablation.name}
+  job:
+    chdir: false
+debug: false          # true: full stack traces instead of one-line errors

@@ -1,0 +1,7 @@
+# A real 3D-R2N2 download (or any tree in its layout): ROOT/ShapeNetRendering and ROOT/ShapeNetVox32.
+# Run `python -m psvh.data.doctor ROOT` on it first.
+defaults:
+  - synthetic
+  - _self_
+root: ???               # data.root=/path/to/r2n2
+generate: null

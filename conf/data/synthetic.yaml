@@ -1,0 +1,22 @@
+# The embedded dataset: procedural cars, airplanes, chairs and couches rendered in the 3D-R2N2 layout,
+# generated on first use into the cache folder and reused afterwards.
+_target_: psvh.data.datamodule.R2N2DataModule
+root: ${paths.cache_dir}/synthetic-n${data.generate.models_per_category}-seed${data.generate.seed}
+categories: [car, airplane, chair, couch]
+generate:
+  models_per_category: 100
+  seed: ${seed}
+  workers: 2
+batch_size: 32
+eval_batch_size: 64
+num_workers: 0          # the in-memory index makes items cheap; workers would compete for the 2 cores
+image_size: 128
+crop_shift: 0           # > 0: random crop shift in training (pixels), updates t_u, t_v
+background_prob: 0.5    # paper: half of the training images on natural-image crops
+backgrounds_dir: null   # null = photos bundled with scikit-image; or a folder (e.g. SUN397)
+test_background: clean  # clean | images (paper Table 2)
+test_split: test        # test | val | all
+views: null
+max_models_per_category: null
+on_bad_file: error      # error: stop before training listing every bad path; skip: leave out and count
+seed: ${seed}

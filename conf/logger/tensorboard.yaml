@@ -1,0 +1,8 @@
+# needs `pip install tensorboard` (extra: psvh[tensorboard])
+defaults:
+  - csv
+  - _self_
+tensorboard:
+  _target_: lightning.pytorch.loggers.TensorBoardLogger
+  save_dir: ${paths.output_dir}
+  name: tensorboard

@@ -1,0 +1,33 @@
+# Stage schedules for the embedded benchmark on a laptop CPU (the paper's: training=paper).
+# Each stage: Trainer length/validation settings, and `module` = the LightningModule with its optimiser.
+checkpoint_every_n_steps: 100    # resumable: an interrupted stage loses at most this many steps
+coarse:
+  max_steps: 1500
+  val_check_interval: 500
+  module:
+    _target_: psvh.stages.CoarseStage
+    lr: {vnet: 1.0e-3, snet: 1.0e-3, pnet: 1.0e-3}
+    milestones: {vnet: [1100], snet: [1100], pnet: [1100]}
+    gamma: 0.1
+    pose_weights: [1.0, 0.01, 0.2]     # alpha (angles, turns), beta (t_u, t_v, px), gamma (t_Z, grid units)
+refine:
+  max_steps: 600
+  val_check_interval: 300
+  module:
+    _target_: psvh.stages.RefineStage
+    lr: {rnet: 1.0e-3}
+    milestones: {rnet: [450]}
+    gamma: 0.1
+    train_hull: ${ablation.refine_hull}
+finetune:
+  max_steps: 300
+  val_check_interval: 300
+  module:
+    _target_: psvh.stages.FinetuneStage
+    lr: {vnet: 1.0e-4, snet: 1.0e-4, pnet: 1.0e-4, rnet: 1.0e-4}
+    milestones: {vnet: [200], snet: [200], pnet: [200], rnet: [200]}
+    gamma: 0.1
+    train_hull: ${ablation.finetune_hull}
+    aux_weight: 0.1
+    pose_weight: 0.1
+    pose_weights: ${training.coarse.module.pose_weights}

@@ -1,0 +1,201 @@
+"""LightningDataModule over any R2N2 tree — the embedded synthetic one (generated on first use) or a user's
+ShapeNet download. Splits follow 3D-R2N2 (first 80 % of each category's sorted ids train, the rest test;
+validation = a slice of train), read from ``ROOT/split.json`` when the tree has one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from pathlib import Path
+
+import lightning as L
+import numpy as np
+from torch.utils.data import DataLoader
+
+from psvh.data.backgrounds import load_backgrounds
+from psvh.data.dataset import BadDataError, ModelIndex, R2N2Views, build_index
+from psvh.data.r2n2 import CATEGORY_TO_SYNSET, SYNSETS, ModelRecord, Problem, R2N2Error, scan_tree
+
+log = logging.getLogger(__name__)
+
+SPLITS = ("train", "val", "test")
+_INDEX_CACHE: dict[tuple, tuple[ModelIndex, list[Problem]]] = {}  # shared by the stages of one process
+
+
+def protocol_split(records: list[ModelRecord], train_fraction: float = 0.8,
+                   val_fraction: float = 0.1) -> dict[str, dict[str, list[str]]]:
+    """3D-R2N2 split: per synset, sorted ids, first 80 % train, rest test; val = last 10 % (≥ 1 when there
+    are ≥ 3 train ids) of the train ids, removed from train."""
+    by_synset: dict[str, list[str]] = {}
+    for r in records:
+        by_synset.setdefault(r.synset, []).append(r.model)
+    split: dict[str, dict[str, list[str]]] = {s: {} for s in SPLITS}
+    for synset, ids in by_synset.items():
+        ids = sorted(ids)
+        n_train = int(round(train_fraction * len(ids)))
+        train, test = ids[:n_train], ids[n_train:]
+        n_val = max(1, int(round(val_fraction * len(train)))) if len(train) >= 3 else 0
+        split["train"][synset] = train[: len(train) - n_val]
+        split["val"][synset] = train[len(train) - n_val:]
+        split["test"][synset] = test
+    return split
+
+
+class R2N2DataModule(L.LightningDataModule):
+    """Data for all stages.
+
+    Args:
+        root: folder holding ShapeNetRendering/ and ShapeNetVox32/.
+        categories: category names or synsets, in the order of the category ids.
+        generate: when set (a mapping of :func:`psvh.data.generate.generate_dataset` arguments), the tree is
+            generated into ``root`` if incomplete (resumable; a no-op when complete).
+        batch_size, num_workers: loader settings. eval_batch_size defaults to batch_size.
+        image_size: network input (128); renderings are centre-cropped to it.
+        crop_shift: max random crop shift in training (pixels; updates t_u, t_v).
+        background_prob: fraction of training images on natural-image crops (paper: 0.5).
+        backgrounds_dir: folder of photos (e.g. SUN397); None = scikit-image's bundled photos.
+        test_background: ``clean`` or ``images`` (natural-image crops, fixed per item; paper Table 2).
+        test_split: which split ``test_dataloader`` serves: ``test``, ``val`` or ``all`` (every model, e.g.
+            for a handful of real models).
+        views: views per model to use (None = all listed).
+        max_models_per_category: cap per split and category (None = all), for quick runs.
+        on_bad_file: ``error`` (stop before training, listing every bad path) or ``skip`` (leave out, count).
+        seed: seed for augmentation.
+    """
+
+    def __init__(self, root: str, categories: list[str], generate: dict | None = None, batch_size: int = 32,
+                 eval_batch_size: int | None = None, num_workers: int = 0, image_size: int = 128,
+                 crop_shift: int = 0, background_prob: float = 0.5, backgrounds_dir: str | None = None,
+                 test_background: str = "clean", test_split: str = "test", views: int | None = None,
+                 max_models_per_category: int | None = None, on_bad_file: str = "error", seed: int = 0):
+        super().__init__()
+        self.root = Path(root)
+        self.synsets = [CATEGORY_TO_SYNSET.get(c, c) for c in categories]
+        unknown = [c for c, s in zip(categories, self.synsets) if s not in SYNSETS]
+        if unknown:
+            raise ValueError(f"unknown categories {unknown}; choose from {sorted(CATEGORY_TO_SYNSET)}")
+        self.category_names = [SYNSETS[s] for s in self.synsets]
+        self.generate = dict(generate) if generate else None
+        self.batch_size, self.num_workers = batch_size, num_workers
+        self.eval_batch_size = eval_batch_size or batch_size
+        self.image_size, self.crop_shift, self.background_prob = image_size, crop_shift, background_prob
+        self.backgrounds_dir = backgrounds_dir
+        if test_background not in ("clean", "images"):
+            raise ValueError(f"data.test_background must be 'clean' or 'images', got {test_background!r}")
+        if test_split not in ("test", "val", "all"):
+            raise ValueError(f"data.test_split must be 'test', 'val' or 'all', got {test_split!r}")
+        self.test_background, self.test_split = test_background, test_split
+        self.views, self.max_models = views, max_models_per_category
+        self.on_bad_file, self.seed = on_bad_file, seed
+        self.datasets: dict[str, R2N2Views] = {}
+        self.problems: list[Problem] = []
+        self.split: dict | None = None
+
+    # ------------------------------------------------------------------ preparation
+    def prepare_data(self) -> None:
+        if self.generate is not None:
+            from psvh.data.generate import generate_dataset
+
+            generate_dataset(self.root, categories=self.category_names, **self.generate)
+        elif not self.root.is_dir():
+            raise R2N2Error(f"{self.root}: dataset root does not exist; set data.root to a folder holding "
+                            "ShapeNetRendering/ and ShapeNetVox32/ (or use data=synthetic)")
+
+    def _load_split(self, records: list[ModelRecord]) -> dict:
+        split_file = self.root / "split.json"
+        if split_file.is_file():
+            try:
+                split = json.loads(split_file.read_text())
+                return {s: split[s] for s in SPLITS}
+            except (json.JSONDecodeError, KeyError) as exc:
+                raise R2N2Error(f"{split_file}: not a valid split file ({exc}); delete it to use the "
+                                "3D-R2N2 protocol split") from exc
+        return protocol_split(records)
+
+    def split_hash(self) -> str:
+        """sha256 (12 hex) of the split actually used, for metrics.json's protocol record."""
+        payload = json.dumps({s: {k: sorted(v) for k, v in sorted(self.split[s].items())} for s in SPLITS},
+                             sort_keys=True)
+        return hashlib.sha256(payload.encode()).hexdigest()[:12]
+
+    def _records_for(self, records: list[ModelRecord], split_name: str) -> list[ModelRecord]:
+        if split_name == "all":
+            chosen = records
+        else:
+            wanted = {(s, m) for s, ids in self.split[split_name].items() for m in ids}
+            chosen = [r for r in records if (r.synset, r.model) in wanted]
+        if self.max_models is not None:
+            capped, counts = [], {}
+            for r in chosen:
+                counts[r.synset] = counts.get(r.synset, 0) + 1
+                if counts[r.synset] <= self.max_models:
+                    capped.append(r)
+            chosen = capped
+        return chosen
+
+    def setup(self, stage: str | None = None) -> None:
+        if self.datasets:
+            return
+        records, problems = scan_tree(self.root, self.synsets)
+        if problems and self.on_bad_file == "error":
+            raise BadDataError(problems)
+        self.split = self._load_split(records)
+        category_of = {s: i for i, s in enumerate(self.synsets)}
+        backgrounds = load_backgrounds(self.backgrounds_dir) if (
+            self.background_prob > 0 or self.test_background == "images") else []
+        self.problems = list(problems)
+        for name in ("train", "val", "test"):
+            split_name = self.test_split if name == "test" else name
+            chosen = self._records_for(records, split_name)
+            if not chosen:
+                if name == "train" and self.test_split == "all":
+                    continue
+                raise R2N2Error(f"{self.root}: split '{split_name}' has no models for {self.category_names}")
+            key = (str(self.root.resolve()), tuple((r.synset, r.model) for r in chosen), self.views,
+                   self.on_bad_file)
+            if key not in _INDEX_CACHE:
+                _INDEX_CACHE[key] = build_index(chosen, category_of, self.views, self.on_bad_file)
+            index, bad = _INDEX_CACHE[key]
+            self.problems += bad
+            train = name == "train"
+            use_bg = self.background_prob if train else float(self.test_background == "images")
+            self.datasets[name] = R2N2Views(
+                index, self.image_size, crop_shift=self.crop_shift if train else 0, background_prob=use_bg,
+                backgrounds=backgrounds, seed=self.seed + (0 if train else 1000 + SPLITS.index(name)),
+                deterministic=not train)
+        for name, ds in self.datasets.items():
+            log.info("%s: %d models × %d views", name, len(ds.index), ds.index.views)
+
+    @property
+    def skipped_count(self) -> int:
+        return len({p.path for p in self.problems})
+
+    # ------------------------------------------------------------------ loaders
+    def _loader(self, name: str, shuffle: bool) -> DataLoader:
+        return DataLoader(self.datasets[name], batch_size=self.batch_size if shuffle else self.eval_batch_size,
+                          shuffle=shuffle, num_workers=self.num_workers, drop_last=shuffle,
+                          persistent_workers=self.num_workers > 0, pin_memory=False)
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader("train", shuffle=True)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader("val", shuffle=False)
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader("test", shuffle=False)
+
+    def protocol(self) -> dict:
+        """What the test numbers were measured on (written into metrics.json)."""
+        test = self.datasets["test"]
+        return {"dataset_root": str(self.root), "categories": self.category_names, "test_split": self.test_split,
+                "split_sha256_12": self.split_hash(), "test_objects": len(test.index),
+                "views_per_model": test.index.views, "test_images": len(test),
+                "test_background": self.test_background, "image_size": self.image_size,
+                "skipped_bad_files": self.skipped_count}
+
+
+def category_counts(index: ModelIndex, names: list[str]) -> dict[str, int]:
+    return {n: int(np.sum(index.category == i)) for i, n in enumerate(names)}

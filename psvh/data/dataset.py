@@ -1,0 +1,182 @@
+"""An in-memory index of R2N2 models and the per-view dataset the stages train on.
+
+Everything is read and validated **once** (:func:`build_index`); ``__getitem__`` only crops, blends and
+converts arrays — no file parsing in the training loop.
+
+Item layout (one view; frames and units in :mod:`psvh.geometry`):
+
+* ``image``: float32 (3, 128, 128) in [0, 1], the rendering centre-cropped 137 → 128 and composited on a plain
+  white background or, with probability ``background_prob``, on a random natural-image crop;
+* ``silhouette``: float32 (1, 128, 128), alpha > 127;
+* ``voxels``: float32 (1, 32, 32, 32) in {0, 1}, indexed [x, y, z] of the unit grid;
+* ``pose``: float32 (6,) GT pose in grid units for this crop; ``K``: float32 (3, 3) of the crop;
+* ``category``: int64 index into the data module's category list; ``model_index``, ``view``: int64.
+"""
+
+from __future__ import annotations
+
+import logging
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from psvh.data.backgrounds import random_crop
+from psvh.data.doctor import load_model_views
+from psvh.data.r2n2 import ModelRecord, Problem, R2N2Error
+from psvh.geometry import crop_intrinsics, r2n2_intrinsics, r2n2_pose
+
+log = logging.getLogger(__name__)
+
+
+class BadDataError(R2N2Error):
+    """Raised before training when a tree holds bad files and ``on_bad_file=error``."""
+
+    def __init__(self, problems: list[Problem]):
+        self.problems = problems
+        listing = "\n".join(f"  {p.path}: {p.error}" for p in problems)
+        super().__init__(f"{len(problems)} bad file(s) in the dataset:\n{listing}\n"
+                         "Fix or remove them, or set data.on_bad_file=skip to leave those models out "
+                         "(they are counted in metrics.json).")
+
+
+@dataclass
+class ModelIndex:
+    """All views of a list of models, in memory.
+
+    rgba: uint8 (M, V, 137, 137, 4); voxels: bool (M, 32, 32, 32) [x, y, z]; meta: float64 (M, V, 5);
+    scale, center: float64 (M,) binvox grid side and centre; category: int64 (M,); names: 'synset/model'.
+    """
+
+    rgba: np.ndarray
+    voxels: np.ndarray
+    meta: np.ndarray
+    scale: np.ndarray
+    center: np.ndarray
+    category: np.ndarray
+    names: list[str]
+
+    @property
+    def views(self) -> int:
+        return int(self.rgba.shape[1])
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+
+def build_index(records: list[ModelRecord], category_of: dict[str, int], views: int | None = None,
+                on_bad_file: str = "error", workers: int = 2) -> tuple[ModelIndex, list[Problem]]:
+    """Read every model once. Bad models raise :class:`BadDataError` (``on_bad_file="error"``) listing
+    every bad path, or are left out and returned as problems (``"skip"``)."""
+    if on_bad_file not in ("error", "skip"):
+        raise ValueError(f"data.on_bad_file must be 'error' or 'skip', got {on_bad_file!r}")
+
+    def load(record: ModelRecord):
+        try:
+            return load_model_views(record), None
+        except R2N2Error as exc:
+            path, _, error = str(exc).partition(": ")
+            return None, Problem(path, error)
+
+    with ThreadPoolExecutor(max(1, workers)) as pool:
+        loaded = list(pool.map(load, records))
+    problems = [p for _, p in loaded if p is not None]
+    if views is not None:
+        for (data, _), record in zip(loaded, records):
+            if data is not None and data[2].shape[0] < views:
+                problems.append(Problem(str(record.rendering_dir), f"{data[2].shape[0]} views, {views} expected"))
+    if problems and on_bad_file == "error":
+        raise BadDataError(problems)
+    bad_dirs = {p.path for p in problems}
+    keep = [(d, r) for (d, _), r in zip(loaded, records) if d is not None and str(r.rendering_dir) not in bad_dirs]
+    if problems:
+        log.warning("data.on_bad_file=skip: left out %d bad file(s): %s", len(problems),
+                    "; ".join(f"{p.path} ({p.error})" for p in problems))
+    if not keep:
+        raise R2N2Error(f"{records[0].rendering_dir.parents[1] if records else 'dataset'}: no usable models")
+    n_views = views or min(d[2].shape[0] for d, _ in keep)
+    index = ModelIndex(
+        rgba=np.stack([d[2][:n_views] for d, _ in keep]),
+        voxels=np.stack([d[0].occupancy for d, _ in keep]),
+        meta=np.stack([d[1][:n_views] for d, _ in keep]),
+        scale=np.array([d[0].scale for d, _ in keep], dtype=np.float64),
+        center=np.array([d[0].center_offset for d, _ in keep], dtype=np.float64),
+        category=np.array([category_of[r.synset] for _, r in keep], dtype=np.int64),
+        names=[f"{r.synset}/{r.model}" for _, r in keep])
+    return index, problems
+
+
+class R2N2Views(Dataset):
+    """Per-view dataset over a :class:`ModelIndex` (item layout in the module docstring).
+
+    crop_shift: max random shift (pixels) of the 128² crop window in training; the GT (t_u, t_v) move with
+        the image so the object centre stays consistent (first-order exact: the shift is modelled as an
+        in-plane translation of the object).
+    background_prob: probability of a natural-image background (else plain white).
+    backgrounds: list of uint8 photos (required when background_prob > 0).
+    seed: base seed; with ``deterministic=True`` (evaluation) each item's background is a fixed function of
+        its index, so test sets with backgrounds are identical across runs.
+    """
+
+    def __init__(self, index: ModelIndex, image_size: int = 128, crop_shift: int = 0,
+                 background_prob: float = 0.0, backgrounds: list[np.ndarray] | None = None, seed: int = 0,
+                 deterministic: bool = False):
+        self.index, self.image_size, self.crop_shift = index, image_size, int(crop_shift)
+        self.background_prob, self.backgrounds = background_prob, backgrounds or []
+        if background_prob > 0 and not self.backgrounds:
+            raise ValueError("background_prob > 0 needs background images")
+        self.seed, self.deterministic, self.epoch = seed, deterministic, 0
+        full = index.rgba.shape[2]
+        self.offset = (full - image_size) // 2
+        if self.offset - self.crop_shift < 0 or self.offset + self.crop_shift + image_size > full:
+            raise ValueError(f"crop_shift {crop_shift} does not fit a {image_size}² crop of {full}² renderings")
+        M, V = index.meta.shape[:2]
+        K = crop_intrinsics(r2n2_intrinsics(full, torch.float64), self.offset, self.offset)
+        m = torch.from_numpy(index.meta.reshape(M * V, 5))
+        pose = r2n2_pose(m[:, 0], m[:, 1], m[:, 3], torch.from_numpy(np.repeat(index.scale, V)),
+                         torch.from_numpy(np.repeat(index.center, V)), K.expand(M * V, 3, 3), m[:, 2])
+        self.pose = pose.to(torch.float32).reshape(M, V, 6)
+        self.K = K.to(torch.float32)
+        self.voxels = torch.from_numpy(index.voxels)
+
+    def __len__(self) -> int:
+        return len(self.index) * self.index.views
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def _rng(self, item: int) -> np.random.Generator:
+        if self.deterministic:
+            return np.random.default_rng([self.seed, item])
+        return np.random.default_rng([self.seed, self.epoch, item, torch.initial_seed() % (2**31)])
+
+    def __getitem__(self, item: int) -> dict[str, torch.Tensor]:
+        m, v = divmod(int(item), self.index.views)
+        rng = self._rng(item)
+        dx = dy = 0
+        if self.crop_shift:
+            dx, dy = (int(x) for x in rng.integers(-self.crop_shift, self.crop_shift + 1, size=2))
+        y0, x0, s = self.offset + dy, self.offset + dx, self.image_size
+        rgba = self.index.rgba[m, v, y0:y0 + s, x0:x0 + s]
+        alpha = rgba[..., 3:4].astype(np.float32) / 255.0
+        if self.background_prob > 0 and rng.random() < self.background_prob:
+            background = random_crop(self.backgrounds, s, rng).astype(np.float32) / 255.0
+        else:
+            background = np.float32(1.0)
+        image = rgba[..., :3].astype(np.float32) / 255.0 * alpha + background * (1.0 - alpha)
+        pose = self.pose[m, v].clone()
+        pose[3] -= dx  # the crop window moved right by dx ⇒ the object centre moves left in the crop
+        pose[4] -= dy
+        return {
+            "image": torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1))),
+            "silhouette": torch.from_numpy((rgba[..., 3] > 127).astype(np.float32))[None],
+            "voxels": self.voxels[m].to(torch.float32)[None],
+            "pose": pose,
+            "K": self.K,
+            "category": torch.tensor(self.index.category[m], dtype=torch.int64),
+            "model_index": torch.tensor(m, dtype=torch.int64),
+            "view": torch.tensor(v, dtype=torch.int64),
+        }
+

@@ -1,0 +1,140 @@
+"""Building blocks shared by the PSVH sub-networks.
+
+All blocks follow the authors' TensorFlow demo (SPEC §2): leaky ReLU with slope 0.2, no normalisation
+layers, Xavier-uniform weights and zero biases (:func:`xavier_init_`). Tensors are NCHW (2D) or NCDHW (3D);
+every block keeps the spatial size unless it says otherwise. Everything here is autocast-safe: only
+convolutions, transposed convolutions, linear layers, max-pooling, leaky ReLU and additions are used, all of
+which have fast bfloat16 kernels on CPU (oneDNN) and GPU.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+NEGATIVE_SLOPE = 0.2
+
+
+def activation() -> nn.Module:
+    """Leaky ReLU with slope 0.2, the only non-linearity of the official code (besides its decoders' ReLU)."""
+    return nn.LeakyReLU(NEGATIVE_SLOPE)
+
+
+def conv2d(in_channels: int, out_channels: int, kernel: int = 3, stride: int = 1, bias: bool = True) -> nn.Conv2d:
+    """2D convolution with 'same' padding for odd kernels (output size = input size / stride)."""
+    return nn.Conv2d(in_channels, out_channels, kernel, stride=stride, padding=kernel // 2, bias=bias)
+
+
+def conv3d(in_channels: int, out_channels: int, kernel: int = 3, stride: int = 1, bias: bool = True) -> nn.Conv3d:
+    """3D convolution with 'same' padding for odd kernels (output size = input size / stride)."""
+    return nn.Conv3d(in_channels, out_channels, kernel, stride=stride, padding=kernel // 2, bias=bias)
+
+
+def upconv2d(in_channels: int, out_channels: int, kernel: int = 3, bias: bool = True) -> nn.ConvTranspose2d:
+    """Stride-2 transposed 2D convolution that exactly doubles H and W (TF 'SAME'), kernel 3 or 4."""
+    if kernel not in (3, 4):
+        raise ValueError(f"upconv2d kernel must be 3 or 4, got {kernel}")
+    return nn.ConvTranspose2d(
+        in_channels, out_channels, kernel, stride=2, padding=1, output_padding=1 if kernel == 3 else 0, bias=bias
+    )
+
+
+def upconv3d(in_channels: int, out_channels: int, bias: bool = True) -> nn.ConvTranspose3d:
+    """Stride-2 transposed 3³ convolution that exactly doubles D, H and W (TF 'SAME')."""
+    return nn.ConvTranspose3d(in_channels, out_channels, 3, stride=2, padding=1, output_padding=1, bias=bias)
+
+
+class ResBlock2d(nn.Module):
+    """Encoder residual block: ``lrelu(conv1x1(x)) + [lrelu(conv3x3)]×convs (x)``.
+
+    Shape: ``B×in_channels×H×W -> B×out_channels×H×W``.
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, convs: int = 2) -> None:
+        super().__init__()
+        if convs < 1:
+            raise ValueError(f"ResBlock2d needs at least one 3x3 conv, got convs={convs}")
+        self.shortcut = nn.Sequential(conv2d(in_channels, out_channels, 1), activation())
+        layers: list[nn.Module] = []
+        for i in range(convs):
+            layers += [conv2d(in_channels if i == 0 else out_channels, out_channels, 3), activation()]
+        self.body = nn.Sequential(*layers)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.shortcut(x) + self.body(x)
+
+
+class PlainBlock2d(nn.Sequential):
+    """``convs`` plain 3×3 convolutions; ``linear=True`` drops the activations (as in the official code,
+    whose 16² stage and 128² stem have none). Shape: ``B×in×H×W -> B×out×H×W``."""
+
+    def __init__(self, in_channels: int, out_channels: int, convs: int = 2, linear: bool = False) -> None:
+        layers: list[nn.Module] = []
+        for i in range(convs):
+            layers.append(conv2d(in_channels if i == 0 else out_channels, out_channels, 3))
+            if not linear:
+                layers.append(activation())
+        super().__init__(*layers)
+
+
+class UpBlock3d(nn.Module):
+    """3D decoder block of the official code: ``d0 = lrelu(up(x))``, then ``convs`` 3³ convs on ``d0``, and
+    the output ``d0 + last`` (just ``d0`` when ``convs == 0``).
+
+    ``upsample=True``: ``up`` is a stride-2 transposed 3³ conv, ``B×in×D×H×W -> B×out×2D×2H×2W``.
+    ``upsample=False``: ``up`` is a 3³ conv, the size is kept (the official stride-1 "head" block).
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, convs: int = 2, upsample: bool = True) -> None:
+        super().__init__()
+        if convs < 0:
+            raise ValueError(f"UpBlock3d convs must be >= 0, got {convs}")
+        up = upconv3d(in_channels, out_channels) if upsample else conv3d(in_channels, out_channels, 3)
+        self.up = nn.Sequential(up, activation())
+        layers: list[nn.Module] = []
+        for _ in range(convs):
+            layers += [conv3d(out_channels, out_channels, 3), activation()]
+        self.body = nn.Sequential(*layers) if layers else None
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        d0 = self.up(x)
+        return d0 if self.body is None else d0 + self.body(d0)
+
+
+def per_stage(value: int | Sequence[int], stages: int, name: str) -> tuple[int, ...]:
+    """Broadcast an int to ``stages`` entries, or check that a sequence has exactly ``stages`` entries."""
+    if isinstance(value, int):
+        return (value,) * stages
+    values = tuple(int(v) for v in value)
+    if len(values) != stages:
+        raise ValueError(f"{name} needs {stages} entries (one per stage), got {len(values)}: {values}")
+    return values
+
+
+def check_shape(x: torch.Tensor, expected: Sequence[int | None], name: str) -> None:
+    """Raise ``ValueError`` unless ``x.shape`` matches ``expected`` (``None`` = any size on that axis)."""
+    shape = tuple(x.shape)
+    ok = len(shape) == len(expected) and all(e is None or e == s for e, s in zip(expected, shape))
+    if not ok:
+        want = "×".join("B" if i == 0 and e is None else ("*" if e is None else str(e)) for i, e in enumerate(expected))
+        raise ValueError(f"{name}: expected shape {want}, got {'×'.join(map(str, shape)) or 'scalar'}")
+
+
+def check_image(image: torch.Tensor) -> None:
+    """Every net takes ``B×3×128×128`` float images in [0, 1]."""
+    check_shape(image, (None, 3, 128, 128), "image")
+    if not image.is_floating_point():
+        raise TypeError(f"image: expected a floating-point tensor in [0, 1], got dtype {image.dtype}")
+
+
+@torch.no_grad()
+def xavier_init_(module: nn.Module) -> nn.Module:
+    """Xavier-uniform weights and zero biases for every conv, transposed conv and linear layer (in place)."""
+    for m in module.modules():
+        if isinstance(m, (nn.Conv2d, nn.Conv3d, nn.ConvTranspose2d, nn.ConvTranspose3d, nn.Linear)):
+            nn.init.xavier_uniform_(m.weight)
+            if m.bias is not None:
+                nn.init.zeros_(m.bias)
+    return module

@@ -1,0 +1,81 @@
+"""V-Net: coarse 32³ occupancy from one image (SPEC §2; 3D-R2N2's encoder/decoder, LSTM replaced by an FC).
+
+Paper preset: 2D encoder → FC 1024 → 1³×1024 → transposed 4³ conv → 4³×256 → three up-blocks (stride-2
+transposed conv halving the channels + two 3³ convs, added) → 8³×128, 16³×64, 32³×32 → stride-1 block to
+16 channels (three 3³ convs) → 3³ conv to one occupancy logit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import torch
+from torch import nn
+
+from psvh.nets.blocks import UpBlock3d, activation, conv3d, per_stage, xavier_init_
+from psvh.nets.encoder import build_encoder
+
+
+class VoxelDecoder(nn.Module):
+    """``B×feature_dim`` feature → ``B×1×32×32×32`` occupancy logits.
+
+    Args:
+        feature_dim: input feature size.
+        channels: channels at 4³, 8³, 16³, 32³ (paper 256, 128, 64, 32).
+        block_convs: 3³ convs after each stride-2 up-conv, an int or one per up-block (paper 2).
+        head_channels: channels of the stride-1 block at 32³ (paper 16); 0 = no head block.
+        head_convs: 3³ convs inside the head block (paper 3).
+    """
+
+    def __init__(
+        self,
+        feature_dim: int = 1024,
+        channels: Sequence[int] = (256, 128, 64, 32),
+        block_convs: int | Sequence[int] = 2,
+        head_channels: int = 16,
+        head_convs: int = 3,
+    ) -> None:
+        super().__init__()
+        channels = per_stage(channels, 4, "decoder channels")
+        convs = per_stage(block_convs, 3, "block_convs")
+        self.channels = channels
+        # The 4³ valid transposed conv of a 1³ input is exactly a linear layer to 4³×C (a faster GEMM).
+        self.fc = nn.Linear(feature_dim, channels[0] * 64)
+        self.act = activation()
+        self.ups = nn.Sequential(*(UpBlock3d(channels[i], channels[i + 1], convs[i]) for i in range(3)))
+        last = channels[3]
+        self.head = UpBlock3d(last, head_channels, head_convs, upsample=False) if head_channels > 0 else nn.Identity()
+        self.out = conv3d(head_channels if head_channels > 0 else last, 1, 3)
+
+    def forward(self, feature: torch.Tensor) -> torch.Tensor:
+        x = self.act(self.fc(feature)).view(feature.shape[0], self.channels[0], 4, 4, 4)
+        return self.out(self.head(self.ups(x)))
+
+
+class VNet(nn.Module):
+    """Image → coarse occupancy logits.
+
+    Shape: ``image B×3×128×128`` in [0, 1] → ``B×1×32×32×32`` logits, axes (x, y, z) of the unit grid.
+
+    Args:
+        encoder: :class:`~psvh.nets.encoder.ImageEncoder` kwargs (``None`` = paper encoder).
+        feature_dim: encoder FC size (paper 1024).
+        decoder_channels, block_convs, head_channels, head_convs: see :class:`VoxelDecoder`.
+    """
+
+    def __init__(
+        self,
+        encoder: Mapping | None = None,
+        feature_dim: int = 1024,
+        decoder_channels: Sequence[int] = (256, 128, 64, 32),
+        block_convs: int | Sequence[int] = 2,
+        head_channels: int = 16,
+        head_convs: int = 3,
+    ) -> None:
+        super().__init__()
+        self.encoder = build_encoder(encoder, feature_dim)
+        self.decoder = VoxelDecoder(feature_dim, decoder_channels, block_convs, head_channels, head_convs)
+        xavier_init_(self)
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        return self.decoder(self.encoder(image).feature)

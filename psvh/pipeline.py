@@ -1,0 +1,264 @@
+"""The pipeline behind ``python -m psvh.run``: stage chain, config-keyed checkpoints, resume, evaluation.
+
+Each stage's checkpoint lives in ``paths.stages_dir/<stage>-<key>/`` where ``key`` hashes exactly the config
+that produced it (data, nets, hull, schedule, seed, and the upstream stage's key). A sweep over ablations
+therefore trains ``coarse`` once, and ``refine`` once per distinct R-Net input. A stage folder holds
+``last.ckpt`` (every ``training.checkpoint_every_n_steps``; resumed from when present), ``final.ckpt`` (the
+stage is done) and ``config.yaml``; every checkpoint also carries the resolved config.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import time
+from pathlib import Path
+
+import lightning as L
+import torch
+from hydra.utils import instantiate
+from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.plugins.io import TorchCheckpointIO
+from omegaconf import DictConfig, OmegaConf
+
+from psvh.io import atomic_write_text
+
+log = logging.getLogger("psvh")
+CHAIN = ("coarse", "refine", "finetune")
+
+
+class ConfigError(RuntimeError):
+    """A configuration problem with a one-sentence explanation and fix (printed without a stack trace)."""
+
+
+class AtomicCheckpointIO(TorchCheckpointIO):
+    """torch.save to a temp file, fsync, rename: a kill never leaves a truncated checkpoint behind."""
+
+    def save_checkpoint(self, checkpoint, path, storage_options=None):
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        try:
+            with open(tmp, "wb") as fh:
+                torch.save(checkpoint, fh)
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
+
+
+# ------------------------------------------------------------------------------------------- keys
+def _digest(obj) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:10]
+
+
+def _data_identity(cfg: DictConfig) -> dict:
+    """The data settings that change what a stage learns (not loader workers or test-time options)."""
+    data = OmegaConf.to_container(cfg.data, resolve=True)
+    for k in ("num_workers", "eval_batch_size", "test_background", "test_split"):
+        data.pop(k, None)
+    data["root"] = str(Path(data["root"]).resolve())
+    return data
+
+
+def stage_chain(cfg: DictConfig) -> list[str]:
+    """Stages that produce the model for ``+stage=<name>`` under this ablation."""
+    name = cfg.stage.name
+    chain = list(CHAIN) if name == "eval" else list(CHAIN[: CHAIN.index(name) + 1])
+    if not cfg.ablation.finetune and "finetune" in chain:
+        if name == "finetune":
+            log.info("ablation %s has no end-to-end stage: the chain ends with refine", cfg.ablation.name)
+        chain.remove("finetune")
+    return chain
+
+
+def stage_key(cfg: DictConfig, stage: str) -> str:
+    """Hash of everything that determines ``stage``'s weights, including its upstream stage's key."""
+    model = OmegaConf.to_container(cfg.model, resolve=True)
+    parts = {"stage": stage, "seed": cfg.seed,
+             "training": OmegaConf.to_container(cfg.training[stage], resolve=True)}
+    if stage == "coarse":
+        parts.update(data=_data_identity(cfg), nets={k: model[k] for k in ("vnet", "snet", "pnet")})
+    else:
+        upstream = CHAIN[CHAIN.index(stage) - 1]
+        parts.update(upstream=stage_key(cfg, upstream), rnet=model["rnet"],
+                     hull=OmegaConf.to_container(cfg.hull, resolve=True))
+    return _digest(parts)
+
+
+def stage_dir(cfg: DictConfig, stage: str) -> Path:
+    return Path(cfg.paths.stages_dir).resolve() / f"{stage}-{stage_key(cfg, stage)}"
+
+
+# ------------------------------------------------------------------------------------------- building
+def build_module(cfg: DictConfig, stage: str, categories: list[str]) -> L.LightningModule:
+    """A stage's LightningModule with freshly initialised nets (seeded), from ``cfg``."""
+    L.seed_everything(cfg.seed + CHAIN.index(stage) if stage in CHAIN else cfg.seed, workers=True, verbose=False)
+    nets = {name: instantiate(cfg.model[name]) for name in ("vnet", "snet", "pnet", "rnet")}
+    common = dict(nets, hull=instantiate(cfg.hull), categories=categories, test_hull=cfg.ablation.test_hull)
+    if stage == "eval":
+        from psvh.stages import ReconstructionModule
+
+        module = ReconstructionModule(**common)
+    else:
+        module = instantiate(cfg.training[stage].module, **common)
+    module.run_config = OmegaConf.to_container(cfg, resolve=True)
+    module.stage_key = stage_key(cfg, stage) if stage in CHAIN else None
+    return module
+
+
+def load_weights(module: L.LightningModule, path: Path, cfg: DictConfig) -> None:
+    """Load a psvh checkpoint's nets into ``module``; a checkpoint of another preset or R-Net input fails with
+    a sentence naming both."""
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:
+        raise ConfigError(f"{path}: cannot read checkpoint ({exc}); delete it to retrain that stage") from exc
+    saved = ckpt.get("psvh", {}).get("config", {})
+    want_preset, want_inputs = cfg.model.preset, int(cfg.ablation.rnet_inputs)
+    have_preset = saved.get("model", {}).get("preset")
+    have_inputs = saved.get("ablation", {}).get("rnet_inputs")
+    if have_preset is not None and have_preset != want_preset:
+        raise ConfigError(f"{path} was trained with model={have_preset}, but this run asks for model={want_preset}; "
+                          f"add model={have_preset} or evaluate a {want_preset} checkpoint")
+    if module.rnet_channels > 0 and have_inputs is not None and have_inputs != want_inputs and \
+            ckpt.get("psvh", {}).get("stage") in ("refine", "finetune"):
+        raise ConfigError(f"{path} has an R-Net with {have_inputs} input maps (ablation="
+                          f"{saved['ablation']['name']}), but ablation={cfg.ablation.name} needs {want_inputs}; "
+                          f"add ablation={saved['ablation']['name']}")
+    state = {k: v for k, v in ckpt["state_dict"].items() if k.split(".")[0] in ("vnet", "snet", "pnet", "rnet")}
+    missing, unexpected = module.load_state_dict(state, strict=False)
+    missing = [k for k in missing if k.split(".")[0] in ("vnet", "snet", "pnet", "rnet")]
+    if missing or unexpected:
+        raise ConfigError(f"{path} does not fit this model (missing {missing[:3]}, unexpected {unexpected[:3]}); "
+                          "it was trained with another model config")
+
+
+def build_trainer(cfg: DictConfig, stage: str, root: Path, max_steps: int | None = None,
+                  val_check_interval: int | None = None, extra_callbacks: list | None = None) -> L.Trainer:
+    callbacks = [instantiate(c) for c in cfg.callbacks.values()] + list(extra_callbacks or [])
+    loggers = [instantiate(c, version=stage) for c in cfg.logger.values()] if cfg.logger else False
+    kwargs = {}
+    if max_steps is not None:
+        kwargs.update(max_steps=max_steps, max_epochs=-1, val_check_interval=val_check_interval,
+                      check_val_every_n_epoch=None)
+    return instantiate(cfg.trainer, default_root_dir=str(root), callbacks=callbacks, logger=loggers,
+                       plugins=[AtomicCheckpointIO()], **kwargs)
+
+
+# ------------------------------------------------------------------------------------------- stages
+def run_stage(cfg: DictConfig, stage: str, datamodule, upstream: Path | None) -> Path:
+    """Train ``stage`` unless its final checkpoint exists; resume from ``last.ckpt`` if interrupted."""
+    folder = stage_dir(cfg, stage)
+    final = folder / "final.ckpt"
+    if final.is_file():
+        log.info("%s: reusing %s (same config)", stage, final)
+        return final
+    folder.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(folder / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
+    module = build_module(cfg, stage, datamodule.category_names)
+    if upstream is not None:
+        load_weights(module, upstream, cfg)
+    last = folder / "last.ckpt"
+    resume = last if last.is_file() else None
+    log.info("%s: %s %s", stage, "resuming from" if resume else "training into", resume or folder)
+    every = int(cfg.training.checkpoint_every_n_steps)
+    checkpoint = ModelCheckpoint(dirpath=str(folder), filename="last", every_n_train_steps=every, save_top_k=-1,
+                                 save_last=False, enable_version_counter=False, save_on_train_epoch_end=False)
+    s = cfg.training[stage]
+    trainer = build_trainer(cfg, stage, Path(cfg.paths.output_dir), int(s.max_steps),
+                            min(int(s.val_check_interval), int(s.max_steps)), [checkpoint])
+    started = time.perf_counter()
+    trainer.fit(module, datamodule=datamodule, ckpt_path=str(resume) if resume else None)
+    if trainer.interrupted:
+        raise KeyboardInterrupt(f"{stage} interrupted; rerun the same command to resume from {last}")
+    trainer.save_checkpoint(final)
+    log.info("%s: done in %.1f s → %s", stage, time.perf_counter() - started, final)
+    return final
+
+
+def evaluate(cfg: DictConfig, stage: str, checkpoint: Path, datamodule) -> dict:
+    """Test-split metrics of ``checkpoint`` evaluated as ``stage`` (R-Net used unless it is the coarse one)."""
+    module = build_module(cfg, "eval", datamodule.category_names)
+    load_weights(module, checkpoint, cfg)
+    module.uses_refiner = stage != "coarse"
+    trainer = build_trainer(cfg, "eval", Path(cfg.paths.output_dir))
+    trainer.test(module, datamodule=datamodule, verbose=False)
+    results = module.test_results()
+    results["per_sample"] = module.per_sample
+    return results
+
+
+def coarse_reference(cfg: DictConfig, checkpoint: Path, datamodule) -> dict:
+    """Stage-1 V on the test split ("Before refine"), cached beside the coarse checkpoint per protocol."""
+    protocol = datamodule.protocol()
+    cache = checkpoint.parent / f"test-{_digest(protocol)}.json"
+    if cache.is_file():
+        return json.loads(cache.read_text())
+    results = evaluate(cfg, "coarse", checkpoint, datamodule)
+    summary = {"iou": results["iou_before"], "pose": results["pose"], "silhouette_iou": results["silhouette_iou"]}
+    atomic_write_text(cache, json.dumps(summary, indent=2))
+    return summary
+
+
+def write_per_sample(rows: list[dict], path: Path, azimuth_of) -> None:
+    import csv
+    import io
+
+    if not rows:
+        return
+    columns = {k: torch.cat([r[k] for r in rows]) for k in rows[0]}
+    buffer = io.StringIO()
+    writer = csv.writer(buffer)
+    names = list(columns) + ["azimuth_deg"]
+    writer.writerow(names)
+    for i in range(len(columns["view"])):
+        row = [columns[k][i].item() for k in columns]
+        writer.writerow([round(v, 5) if isinstance(v, float) else v for v in row]
+                        + [round(azimuth_of(int(columns["model_index"][i]), int(columns["view"][i])), 3)])
+    atomic_write_text(path, buffer.getvalue())
+
+
+def run_pipeline(cfg: DictConfig) -> dict:
+    """``+stage=X``: train the missing stages of X's chain, then evaluate the last one → metrics.json."""
+    started = time.perf_counter()
+    out_dir = Path(cfg.paths.output_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
+    datamodule = instantiate(cfg.data)
+    datamodule.prepare_data()
+    datamodule.setup()
+    chain = stage_chain(cfg)
+    checkpoints: dict[str, Path] = {}
+    upstream = None
+    explicit = cfg.stage.name == "eval" and cfg.stage.get("ckpt")
+    if explicit:
+        target = Path(cfg.stage.ckpt)
+        if not target.is_file():
+            raise ConfigError(f"stage.ckpt={target} does not exist; give the path of a .ckpt file")
+        saved_stage = torch.load(target, map_location="cpu", weights_only=False).get("psvh", {}).get("stage")
+        last_stage = saved_stage or "finetune"
+        checkpoints[last_stage] = target
+    else:
+        for stage in chain:
+            upstream = checkpoints[stage] = run_stage(cfg, stage, datamodule, upstream)
+        last_stage = chain[-1]
+    metrics: dict = {"stage": cfg.stage.name, "evaluated_stage": last_stage, "ablation": cfg.ablation.name,
+                     "model": cfg.model.preset, "seed": cfg.seed,
+                     "checkpoints": {k: str(v) for k, v in checkpoints.items()}}
+    if cfg.evaluate:
+        results = evaluate(cfg, last_stage, checkpoints[last_stage], datamodule)
+        index = datamodule.datasets["test"].index
+        write_per_sample(results.pop("per_sample"), out_dir / "per_sample.csv",
+                         lambda m, v: float(index.meta[m, v, 0]))
+        metrics["test"] = results
+        if "coarse" in checkpoints:
+            metrics["before_refine"] = coarse_reference(cfg, checkpoints["coarse"], datamodule)
+        metrics["protocol"] = datamodule.protocol()
+    metrics["wall_time_s"] = round(time.perf_counter() - started, 1)
+    atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, indent=2))
+    log.info("metrics → %s", out_dir / "metrics.json")
+    return metrics

@@ -1,0 +1,52 @@
+"""``python -m psvh.run +stage=<coarse|refine|finetune|eval> [overrides]`` — the main job.
+
+Generates the default dataset if needed, trains every stage of the chain whose checkpoint (keyed by its
+config) is missing, resumes an interrupted one, then evaluates and writes ``metrics.json`` and the resolved
+config into the run folder. ``-m ablation=full,no_hull,...`` sweeps (Hydra multirun); see README.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+log = logging.getLogger("psvh")
+
+
+def cpu_precision() -> str:
+    """bf16 autocast where the CPU has native bf16 matmuls (AMX / avx512_bf16), float32 elsewhere."""
+    try:
+        flags = open("/proc/cpuinfo").read()
+    except OSError:
+        return "32-true"
+    return "bf16-mixed" if ("amx_bf16" in flags or "avx512_bf16" in flags) else "32-true"
+
+
+OmegaConf.register_new_resolver("psvh_cpu_precision", cpu_precision, replace=True)
+
+
+@hydra.main(version_base="1.3", config_path="../conf", config_name="config")
+def main(cfg: DictConfig) -> float | None:
+    from psvh.data.r2n2 import R2N2Error
+    from psvh.pipeline import ConfigError, run_pipeline
+
+    if "stage" not in cfg:
+        log.error("no stage chosen: add +stage=coarse, +stage=refine, +stage=finetune or +stage=eval")
+        sys.exit(2)
+    try:
+        metrics = run_pipeline(cfg)
+    except (ConfigError, R2N2Error, PermissionError) as exc:
+        if cfg.get("debug"):
+            raise
+        log.error("%s", exc)
+        sys.exit(1)
+    test = metrics.get("test", {})
+    after = test.get("iou_after", test.get("iou_before", {})).get("0.4", {})
+    return after.get("mean")  # the objective, for Hydra sweepers
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,10 @@
+"""Training stages as LightningModules (SPEC §3): coarse → refine (GT hull) → finetune (predicted hull)."""
+
+from psvh.stages.coarse import CoarseStage
+from psvh.stages.finetune import FinetuneStage
+from psvh.stages.module import ReconstructionModule, rnet_input_maps
+from psvh.stages.refine import RefineStage
+
+STAGES = {"coarse": CoarseStage, "refine": RefineStage, "finetune": FinetuneStage, "eval": ReconstructionModule}
+
+__all__ = ["CoarseStage", "RefineStage", "FinetuneStage", "ReconstructionModule", "rnet_input_maps", "STAGES"]

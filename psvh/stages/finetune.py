@@ -1,0 +1,41 @@
+"""Stage 3: everything end to end through the PSVH layer with the **predicted** hull, so R-Net adapts to the
+errors of S-Net and P-Net and they receive gradients from the refined shape."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+from psvh.stages.losses import occupancy_bce, pose_l1
+from psvh.stages.module import HullSource, ReconstructionModule
+from psvh.stages.optim import adam_per_net
+
+
+class FinetuneStage(ReconstructionModule):
+    """Args: lr/milestones per net, gamma, train_hull (``predicted``; ``gt`` for the gt_hull ablation),
+    aux_weight (weight of the V and S losses beside V⁺'s), pose_weight (weight of eq. 2, 0 = none),
+    pose_weights α, β, γ."""
+
+    stage_name = "finetune"
+
+    def __init__(self, *args, lr: Mapping[str, float], milestones: Mapping[str, Sequence[int]] | None = None,
+                 gamma: float = 0.1, train_hull: HullSource = "predicted", aux_weight: float = 0.1,
+                 pose_weight: float = 0.1, pose_weights: Sequence[float] = (1.0, 0.01, 0.2), **kwargs):
+        super().__init__(*args, **kwargs)
+        self.lr, self.milestones, self.gamma, self.train_hull = dict(lr), dict(milestones or {}), gamma, train_hull
+        self.aux_weight, self.pose_weight, self.pose_weights = aux_weight, pose_weight, tuple(pose_weights)
+
+    def training_step(self, batch: dict, batch_idx: int):
+        out = self.predict_all(batch, self.train_hull, refine=True)
+        losses = {"refined": occupancy_bce(out["refined_logits"], batch["voxels"]),
+                  "voxel": occupancy_bce(out["coarse_logits"], batch["voxels"]),
+                  "silhouette": occupancy_bce(out["silhouette_logits"], batch["silhouette"])}
+        losses.update(pose_l1(out["pose"], batch["pose"], *self.pose_weights))
+        losses["loss"] = (losses["refined"] + self.aux_weight * (losses["voxel"] + losses["silhouette"])
+                          + self.pose_weight * losses["pose"])
+        self.check_finite(losses)
+        self.log_losses(losses)
+        return losses["loss"]
+
+    def configure_optimizers(self):
+        nets = {"vnet": self.vnet, "snet": self.snet, "pnet": self.pnet, "rnet": self.rnet}
+        return adam_per_net(nets, self.lr, self.milestones, self.gamma)

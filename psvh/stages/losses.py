@@ -1,0 +1,26 @@
+"""Training losses (paper eq. 1–2). Units and frames: :mod:`psvh.geometry`."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from psvh.geometry import wrap_turns
+
+
+def occupancy_bce(logits: Tensor, target: Tensor) -> Tensor:
+    """Mean binary cross-entropy over voxels or pixels (eq. 1), from logits, computed in float32."""
+    return F.binary_cross_entropy_with_logits(logits.float(), target.float())
+
+
+def pose_l1(pred: Tensor, target: Tensor, alpha: float, beta: float, gamma: float) -> dict[str, Tensor]:
+    """Eq. 2 with wrap-aware angles: α Σ|θi − θi*| (turns, 0.98 vs 0.02 is 0.04 apart) + β Σ|t_j − t_j*|
+    (pixels) + γ |t_Z − t_Z*| (grid units). pred, target: (B, 6). Returns the total and each term (batch means).
+    """
+    pred, target = pred.float(), target.float()
+    angle = wrap_turns(pred[:, :3] - target[:, :3]).abs().sum(-1).mean()
+    uv = (pred[:, 3:5] - target[:, 3:5]).abs().sum(-1).mean()
+    depth = (pred[:, 5] - target[:, 5]).abs().mean()
+    return {"pose": alpha * angle + beta * uv + gamma * depth, "pose_angle": angle, "pose_uv": uv,
+            "pose_depth": depth}

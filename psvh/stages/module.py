@@ -1,0 +1,219 @@
+"""The shared LightningModule: the four sub-nets, the PSVH layer, the forward pipeline and evaluation.
+
+Stages (:mod:`psvh.stages.coarse`, ``refine``, ``finetune``) subclass it and only define what trains, the
+loss and the optimiser; evaluation (``test_step``) is the same for every stage, so any stage's checkpoint
+can be evaluated (``+stage=eval``).
+"""
+
+from __future__ import annotations
+
+from contextlib import nullcontext
+from typing import Literal
+
+import lightning as L
+import torch
+from torch import Tensor, nn
+
+from psvh.evaluation.metrics import PoseError, SilhouetteIoU, VoxelIoU, per_sample_voxel_iou
+from psvh.geometry import pose_to_rt
+from psvh.hull import VisualHull
+
+HullSource = Literal["gt", "predicted", "none"]
+NETS = ("vnet", "snet", "pnet", "rnet")
+
+
+def rnet_input_maps(coarse: Tensor, hull: Tensor | None, channels: int) -> Tensor:
+    """R-Net input (B, C, D, D, D) from V and H (probabilities): C=1 → [V]; 2 → [V, H];
+    4 → [V, H, V⊙(1−H), H⊙(1−V)] (paper §Refinement network)."""
+    if channels == 1:
+        return coarse
+    if hull is None:
+        raise ValueError(f"an R-Net with {channels} input maps needs a hull; use ablation=no_hull for V only")
+    if channels == 2:
+        return torch.cat([coarse, hull], dim=1)
+    if channels == 4:
+        return torch.cat([coarse, hull, coarse * (1 - hull), hull * (1 - coarse)], dim=1)
+    raise ValueError(f"R-Net takes 1, 2 or 4 input maps, got {channels}")
+
+
+class ReconstructionModule(L.LightningModule):
+    """V-Net, S-Net, P-Net, PSVH layer and R-Net.
+
+    Args:
+        vnet, snet, pnet, rnet: the sub-networks (:mod:`psvh.nets`), built from ``model`` config.
+        hull: the PSVH layer (:class:`psvh.hull.VisualHull`).
+        categories: category names, in the order of the data's category ids.
+        test_hull: hull used at validation/test: ``predicted`` (S-Net + P-Net), ``gt`` or ``none``.
+        thresholds: IoU thresholds reported (0.4 is the paper's).
+    """
+
+    stage_name = "eval"
+
+    def __init__(self, vnet: nn.Module, snet: nn.Module, pnet: nn.Module, rnet: nn.Module, hull: VisualHull,
+                 categories: list[str], test_hull: HullSource = "predicted",
+                 thresholds: tuple[float, ...] = (0.2, 0.3, 0.4, 0.5)):
+        super().__init__()
+        self.vnet, self.snet, self.pnet, self.rnet, self.hull = vnet, snet, pnet, rnet, hull
+        self.categories = list(categories)
+        self.test_hull = test_hull
+        self.thresholds = tuple(float(t) for t in thresholds)
+        self.rnet_channels = int(rnet.in_channels)
+        if self.rnet_channels > 1 and test_hull == "none":
+            raise ValueError("test_hull='none' needs an R-Net with 1 input map (ablation=no_hull)")
+        self.uses_refiner = True
+        self._reset_metrics()
+        self.per_sample: list[dict] = []
+
+    # ----------------------------------------------------------------------------- pipeline
+    def make_hull(self, batch: dict, source: HullSource, silhouette: Tensor | None = None,
+                  pose: Tensor | None = None) -> Tensor | None:
+        """H (B, 1, 32³) from GT or predicted silhouette/pose, in float32 (outside autocast: pose precision
+        decides the hull, and bf16 has 8 bits of mantissa)."""
+        if source == "none" or self.rnet_channels == 1:
+            return None
+        if source == "gt":
+            silhouette, pose = batch["silhouette"], batch["pose"]
+        device_type = batch["image"].device.type
+        with torch.autocast(device_type, enabled=False) if device_type in ("cpu", "cuda") else nullcontext():
+            return self.hull(silhouette.float(), pose.float(), batch["K"].float())
+
+    def predict_all(self, batch: dict, hull_source: HullSource, refine: bool = True) -> dict[str, Tensor]:
+        """Run the sub-nets on ``batch["image"]``: logits of V, S, V⁺ (if ``refine``), the pose, and H."""
+        image = batch["image"]
+        out = {"coarse_logits": self.vnet(image), "silhouette_logits": self.snet(image),
+               "pose": self.pnet(image, batch.get("category"))}
+        if refine:
+            out.update(self.refine(batch, out, hull_source))
+        return out
+
+    def refine(self, batch: dict, out: dict[str, Tensor], hull_source: HullSource) -> dict[str, Tensor]:
+        coarse_logits = out["coarse_logits"]
+        silhouette = torch.sigmoid(out["silhouette_logits"].float()) if "silhouette_logits" in out else None
+        hull = self.make_hull(batch, hull_source, silhouette, out.get("pose"))
+        coarse = torch.sigmoid(coarse_logits.float())
+        maps = rnet_input_maps(coarse, hull, self.rnet_channels)
+        result = {"refined_logits": self.rnet(maps.to(coarse_logits.dtype), coarse_logits)}
+        if hull is not None:
+            result["hull"] = hull
+        return result
+
+    # ----------------------------------------------------------------------------- evaluation
+    def _reset_metrics(self) -> None:
+        C = len(self.categories)
+        self.iou_coarse = VoxelIoU(C, self.thresholds)
+        self.iou_refined = VoxelIoU(C, self.thresholds)
+        self.silhouette_iou = SilhouetteIoU(C)
+        self.pose_error = PoseError(C)
+
+    def _evaluate_batch(self, batch: dict) -> dict[str, Tensor]:
+        out = self.predict_all(batch, self.test_hull, refine=self.uses_refiner)
+        coarse = torch.sigmoid(out["coarse_logits"].float())
+        silhouette = torch.sigmoid(out["silhouette_logits"].float())
+        cat = batch["category"]
+        self.iou_coarse.update(coarse, batch["voxels"], cat)
+        self.silhouette_iou.update(silhouette, batch["silhouette"], cat)
+        self.pose_error.update(out["pose"].float(), batch["pose"], batch["K"], cat)
+        if "refined_logits" in out:
+            self.iou_refined.update(torch.sigmoid(out["refined_logits"].float()), batch["voxels"], cat)
+        return out
+
+    def validation_step(self, batch: dict, batch_idx: int) -> None:
+        self._evaluate_batch(batch)
+
+    def on_validation_epoch_end(self) -> None:
+        self.log_dict(self._summary(prefix="val/"), sync_dist=False)
+        self._reset_metrics()
+
+    def on_test_epoch_start(self) -> None:
+        self._reset_metrics()
+        self.per_sample = []
+
+    def test_step(self, batch: dict, batch_idx: int) -> None:
+        out = self._evaluate_batch(batch)
+        before = per_sample_voxel_iou(torch.sigmoid(out["coarse_logits"].float()), batch["voxels"], 0.4)
+        after = (per_sample_voxel_iou(torch.sigmoid(out["refined_logits"].float()), batch["voxels"], 0.4)
+                 if "refined_logits" in out else before)
+        R, _ = pose_to_rt(out["pose"].float(), batch["K"])
+        R_gt, _ = pose_to_rt(batch["pose"], batch["K"])
+        from psvh.geometry import rotation_geodesic_deg
+
+        sil = (torch.sigmoid(out["silhouette_logits"].float()) >= 0.5)
+        gt = batch["silhouette"] >= 0.5
+        sil_iou = (sil & gt).flatten(1).sum(1) / (sil | gt).flatten(1).sum(1).clamp(min=1)
+        rows = {"model_index": batch["model_index"], "view": batch["view"], "category": batch["category"],
+                "iou_before": before, "iou_after": after, "rotation_error_deg": rotation_geodesic_deg(R, R_gt),
+                "silhouette_iou": sil_iou.float()}
+        self.per_sample.append({k: v.detach().cpu() for k, v in rows.items()})
+
+    def _summary(self, prefix: str = "") -> dict[str, float]:
+        t = self.thresholds.index(0.4) if 0.4 in self.thresholds else 0
+        out = {f"{prefix}iou_before": float(self.iou_coarse.compute()["mean"][t])}
+        if self.iou_refined.update_count:
+            out[f"{prefix}iou_after"] = float(self.iou_refined.compute()["mean"][t])
+        pose = self.pose_error.compute()
+        out[f"{prefix}rotation_median_deg"] = float(pose["rotation_median_deg"])
+        out[f"{prefix}translation_mean_pct"] = float(pose["translation_mean_pct"])
+        out[f"{prefix}silhouette_iou"] = float(self.silhouette_iou.compute()["mean"])
+        return out
+
+    def test_results(self) -> dict:
+        """Everything the test epoch measured, as plain Python (for metrics.json)."""
+
+        def per_cat(values) -> dict[str, float | None]:
+            return {c: (None if torch.isnan(v) else round(float(v), 4)) for c, v in zip(self.categories, values)}
+
+        result: dict = {"thresholds": list(self.thresholds)}
+        for name, metric in (("iou_before", self.iou_coarse), ("iou_after", self.iou_refined)):
+            if not metric.update_count:
+                continue
+            r = metric.compute()
+            result[name] = {f"{t:.1f}": {"per_category": per_cat(r["per_category"][:, i]),
+                                         "mean": round(float(r["mean"][i]), 4)}
+                            for i, t in enumerate(self.thresholds)}
+        sil = self.silhouette_iou.compute()
+        result["silhouette_iou"] = {"per_category": per_cat(sil["per_category"]), "mean": round(float(sil["mean"]), 4)}
+        pose = self.pose_error.compute()
+        result["pose"] = {k: (round(float(v), 4) if v.dim() == 0 else per_cat(v)) for k, v in pose.items()}
+        return result
+
+    # ----------------------------------------------------------------------------- visualisation
+    @torch.no_grad()
+    def visualize(self, batch: dict) -> dict:
+        """Numpy views of a few samples for the Rerun callback (see :class:`psvh.callbacks.RerunLogger`)."""
+        out = self.predict_all(batch, self.test_hull, refine=self.uses_refiner)
+        R, t = pose_to_rt(out["pose"].float(), batch["K"])
+        R_gt, t_gt = pose_to_rt(batch["pose"], batch["K"])
+        vis = {"image": batch["image"].permute(0, 2, 3, 1), "silhouette_gt": batch["silhouette"][:, 0],
+               "silhouette_pred": torch.sigmoid(out["silhouette_logits"].float())[:, 0], "K": batch["K"],
+               "R": R, "t": t, "R_gt": R_gt, "t_gt": t_gt, "voxels_gt": batch["voxels"][:, 0],
+               "coarse": torch.sigmoid(out["coarse_logits"].float())[:, 0], "category": batch["category"]}
+        if "hull" in out:
+            vis["hull"] = out["hull"][:, 0]
+        if "refined_logits" in out:
+            vis["refined"] = torch.sigmoid(out["refined_logits"].float())[:, 0]
+        vis = {k: v.detach().float().cpu().numpy() for k, v in vis.items()}
+        vis["category"] = vis["category"].astype(int)
+        vis["name"] = [f"{self.categories[int(c)]}_{int(m)}_{int(v)}" for c, m, v in
+                       zip(batch["category"], batch["model_index"], batch["view"])]
+        return vis
+
+    # ----------------------------------------------------------------------------- helpers
+    def check_finite(self, losses: dict[str, Tensor]) -> None:
+        """Stop with the stage, step and loss term named when a loss is not finite (never checkpoint NaN)."""
+        for name, value in losses.items():
+            if not torch.isfinite(value.detach()).all():
+                raise FloatingPointError(
+                    f"stage '{self.stage_name}': loss term '{name}' is {float(value)} at step {self.global_step}; "
+                    "lower the learning rate (training.<stage>.module.lr) or check the data")
+
+    def log_losses(self, losses: dict[str, Tensor]) -> None:
+        self.log_dict({f"train/{k}": v.detach() for k, v in losses.items()}, prog_bar=False)
+        self.log("loss", losses["loss"].detach(), prog_bar=True)
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        """Every checkpoint carries the resolved config that produced it and its stage."""
+        checkpoint["psvh"] = {"stage": self.stage_name, "key": getattr(self, "stage_key", None),
+                              "config": getattr(self, "run_config", None)}
+
+    def configure_optimizers(self):  # the eval stage never trains
+        return None
