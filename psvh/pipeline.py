@@ -138,10 +138,13 @@ def load_weights(module: L.LightningModule, path: Path, cfg: DictConfig) -> None
 
 
 def build_trainer(cfg: DictConfig, stage: str, root: Path, max_steps: int | None = None,
-                  val_check_interval: int | None = None, extra_callbacks: list | None = None) -> L.Trainer:
-    callbacks = [instantiate(c) for c in cfg.callbacks.values()] + list(extra_callbacks or [])
-    loggers = [instantiate(c, version=stage) for c in cfg.logger.values()] if cfg.logger else False
-    kwargs = {}
+                  val_check_interval: int | None = None, extra_callbacks: list | None = None,
+                  quiet: bool = False) -> L.Trainer:
+    """The configured Trainer for one stage (``quiet``: no loggers, callbacks or progress bar)."""
+    callbacks = [] if quiet else [instantiate(c) for c in cfg.callbacks.values()]
+    callbacks += list(extra_callbacks or [])
+    loggers = [instantiate(c, version=stage) for c in cfg.logger.values()] if cfg.logger and not quiet else False
+    kwargs = {"enable_progress_bar": False} if quiet else {}
     if max_steps is not None:
         kwargs.update(max_steps=max_steps, max_epochs=-1, val_check_interval=val_check_interval,
                       check_val_every_n_epoch=None)
@@ -180,12 +183,12 @@ def run_stage(cfg: DictConfig, stage: str, datamodule, upstream: Path | None) ->
     return final
 
 
-def evaluate(cfg: DictConfig, stage: str, checkpoint: Path, datamodule) -> dict:
+def evaluate(cfg: DictConfig, stage: str, checkpoint: Path, datamodule, quiet: bool = False) -> dict:
     """Test-split metrics of ``checkpoint`` evaluated as ``stage`` (R-Net used unless it is the coarse one)."""
     module = build_module(cfg, "eval", datamodule.category_names)
     load_weights(module, checkpoint, cfg)
     module.uses_refiner = stage != "coarse"
-    trainer = build_trainer(cfg, "eval", Path(cfg.paths.output_dir))
+    trainer = build_trainer(cfg, "eval", Path(cfg.paths.output_dir), quiet=quiet)
     trainer.test(module, datamodule=datamodule, verbose=False)
     results = module.test_results()
     results["per_sample"] = module.per_sample
@@ -198,7 +201,7 @@ def coarse_reference(cfg: DictConfig, checkpoint: Path, datamodule) -> dict:
     cache = checkpoint.parent / f"test-{_digest(protocol)}.json"
     if cache.is_file():
         return json.loads(cache.read_text())
-    results = evaluate(cfg, "coarse", checkpoint, datamodule)
+    results = evaluate(cfg, "coarse", checkpoint, datamodule, quiet=True)
     summary = {"iou": results["iou_before"], "pose": results["pose"], "silhouette_iou": results["silhouette_iou"]}
     atomic_write_text(cache, json.dumps(summary, indent=2))
     return summary

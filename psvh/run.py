@@ -28,11 +28,30 @@ def cpu_precision() -> str:
 OmegaConf.register_new_resolver("psvh_cpu_precision", cpu_precision, replace=True)
 
 
+class _DropTips(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "💡 Tip" not in record.getMessage()
+
+
+def quiet_lightning() -> None:
+    """One line per message: Lightning's records go through Hydra's handlers (console + run.log) only,
+    without its advertising tips."""
+    names = [n for n in logging.root.manager.loggerDict if n.startswith("lightning")]
+    for name in names:
+        logger = logging.getLogger(name)
+        for handler in list(logger.handlers):
+            logger.removeHandler(handler)
+        logger.propagate = True
+    for handler in logging.getLogger().handlers:
+        handler.addFilter(_DropTips())
+
+
 @hydra.main(version_base="1.3", config_path="../conf", config_name="config")
 def main(cfg: DictConfig) -> float | None:
     from psvh.data.r2n2 import R2N2Error
     from psvh.pipeline import ConfigError, run_pipeline
 
+    quiet_lightning()
     if "stage" not in cfg:
         log.error("no stage chosen: add +stage=coarse, +stage=refine, +stage=finetune or +stage=eval")
         sys.exit(2)

@@ -95,6 +95,9 @@ class R2N2DataModule(L.LightningDataModule):
 
     # ------------------------------------------------------------------ preparation
     def prepare_data(self) -> None:
+        if getattr(self, "_prepared", False):  # trainer.fit/test call this again for every stage
+            return
+        self._prepared = True
         if self.generate is not None:
             from psvh.data.generate import generate_dataset
 
