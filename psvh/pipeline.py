@@ -265,3 +265,23 @@ def run_pipeline(cfg: DictConfig) -> dict:
     atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, indent=2))
     log.info("metrics → %s", out_dir / "metrics.json")
     return metrics
+
+
+def module_from_checkpoint(path: str | Path, map_location: str = "cpu"):
+    """Rebuild the trained model of any psvh checkpoint from the config stored inside it (no Hydra run
+    needed): a :class:`psvh.stages.ReconstructionModule` in eval mode, plus the stored config."""
+    from psvh.stages import ReconstructionModule
+
+    path = Path(path)
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=False)
+        cfg = OmegaConf.create(ckpt["psvh"]["config"])
+    except (OSError, KeyError, TypeError, RuntimeError) as exc:
+        raise ConfigError(f"{path}: not a psvh checkpoint ({exc}); pass a final.ckpt written by psvh.run") from exc
+    nets = {name: instantiate(cfg.model[name]) for name in ("vnet", "snet", "pnet", "rnet")}
+    module = ReconstructionModule(**nets, hull=instantiate(cfg.hull), categories=list(cfg.data.categories),
+                                  test_hull=cfg.ablation.test_hull)
+    state = {k: v for k, v in ckpt["state_dict"].items() if k.split(".")[0] in ("vnet", "snet", "pnet", "rnet")}
+    module.load_state_dict(state, strict=False)
+    module.uses_refiner = ckpt["psvh"].get("stage") != "coarse"
+    return module.eval(), cfg
