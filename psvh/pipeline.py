@@ -27,6 +27,8 @@ from psvh.io import atomic_write_text
 
 log = logging.getLogger("psvh")
 CHAIN = ("coarse", "refine", "finetune")
+ALL_NETS = ("vnet", "snet", "pnet", "rnet")
+TRAINED_NETS = {"coarse": ("vnet", "snet", "pnet")}  # nets a stage's checkpoint holds trained weights for
 
 
 class ConfigError(RuntimeError):
@@ -129,9 +131,11 @@ def load_weights(module: L.LightningModule, path: Path, cfg: DictConfig) -> None
         raise ConfigError(f"{path} has an R-Net with {have_inputs} input maps (ablation="
                           f"{saved['ablation']['name']}), but ablation={cfg.ablation.name} needs {want_inputs}; "
                           f"add ablation={saved['ablation']['name']}")
-    state = {k: v for k, v in ckpt["state_dict"].items() if k.split(".")[0] in ("vnet", "snet", "pnet", "rnet")}
+    # a coarse checkpoint's R-Net is untrained (and may have another input width): take only what it trained
+    trained = TRAINED_NETS.get(ckpt.get("psvh", {}).get("stage"), ALL_NETS)
+    state = {k: v for k, v in ckpt["state_dict"].items() if k.split(".")[0] in trained}
     missing, unexpected = module.load_state_dict(state, strict=False)
-    missing = [k for k in missing if k.split(".")[0] in ("vnet", "snet", "pnet", "rnet")]
+    missing = [k for k in missing if k.split(".")[0] in trained]
     if missing or unexpected:
         raise ConfigError(f"{path} does not fit this model (missing {missing[:3]}, unexpected {unexpected[:3]}); "
                           "it was trained with another model config")
@@ -245,6 +249,8 @@ def run_pipeline(cfg: DictConfig) -> dict:
         saved_stage = torch.load(target, map_location="cpu", weights_only=False).get("psvh", {}).get("stage")
         last_stage = saved_stage or "finetune"
         checkpoints[last_stage] = target
+        if cfg.stage.get("coarse_ckpt"):
+            checkpoints.setdefault("coarse", Path(cfg.stage.coarse_ckpt))
     else:
         for stage in chain:
             upstream = checkpoints[stage] = run_stage(cfg, stage, datamodule, upstream)
@@ -281,7 +287,8 @@ def module_from_checkpoint(path: str | Path, map_location: str = "cpu"):
     nets = {name: instantiate(cfg.model[name]) for name in ("vnet", "snet", "pnet", "rnet")}
     module = ReconstructionModule(**nets, hull=instantiate(cfg.hull), categories=list(cfg.data.categories),
                                   test_hull=cfg.ablation.test_hull)
-    state = {k: v for k, v in ckpt["state_dict"].items() if k.split(".")[0] in ("vnet", "snet", "pnet", "rnet")}
+    trained = TRAINED_NETS.get(ckpt["psvh"].get("stage"), ALL_NETS)
+    state = {k: v for k, v in ckpt["state_dict"].items() if k.split(".")[0] in trained}
     module.load_state_dict(state, strict=False)
     module.uses_refiner = ckpt["psvh"].get("stage") != "coarse"
     return module.eval(), cfg

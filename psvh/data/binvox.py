@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from trimesh.exchange.binvox import binvox_bytes, parse_binvox
+from trimesh.exchange.binvox import parse_binvox
 from trimesh.voxel.runlength import dense_to_rle, rle_to_dense
 
 from psvh.io import atomic_write_bytes
@@ -93,8 +93,13 @@ def binvox_to_bytes(occupancy: np.ndarray, translate, scale: float) -> bytes:
         raise ValueError(f"occupancy must be a cubic 3-D array, got shape {occupancy.shape}")
     flat = np.ascontiguousarray(occupancy.transpose(0, 2, 1)).reshape(-1)
     rle = np.asarray(dense_to_rle(flat, dtype=np.uint8), dtype=np.uint8)
-    translate = tuple(float(t) for t in np.asarray(translate, dtype=np.float64).reshape(3))
-    return binvox_bytes(rle, occupancy.shape, translate, float(scale))
+    translate = np.asarray(translate, dtype=np.float64).reshape(3)
+    # the header exactly as ShapeNetVox32 writes it (no comment line, 6 significant digits): binvox_rw-style
+    # readers used by R2N2 and its peers expect `dim` on the second line
+    d = occupancy.shape[0]
+    header = (f"#binvox 1\ndim {d} {d} {d}\ntranslate {translate[0]:g} {translate[1]:g} {translate[2]:g}\n"
+              f"scale {float(scale):g}\ndata\n")
+    return header.encode("ascii") + rle.tobytes()
 
 
 def write_binvox(path: str | os.PathLike, occupancy: np.ndarray, translate, scale: float) -> None:

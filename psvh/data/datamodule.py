@@ -149,12 +149,11 @@ class R2N2DataModule(L.LightningDataModule):
         backgrounds = load_backgrounds(self.backgrounds_dir) if (
             self.background_prob > 0 or self.test_background == "images") else []
         self.problems = list(problems)
-        for name in ("train", "val", "test"):
+        # test_split=all (e.g. a handful of real models) serves evaluation only
+        for name in ("test",) if self.test_split == "all" else ("train", "val", "test"):
             split_name = self.test_split if name == "test" else name
             chosen = self._records_for(records, split_name)
             if not chosen:
-                if name == "train" and self.test_split == "all":
-                    continue
                 raise R2N2Error(f"{self.root}: split '{split_name}' has no models for {self.category_names}")
             key = (str(self.root.resolve()), tuple((r.synset, r.model) for r in chosen), self.views,
                    self.on_bad_file)
