@@ -31,7 +31,10 @@ def load_preset(name: str) -> DictConfig:
     path = CONF_DIR / f"{name}.yaml"
     if not path.is_file():
         raise FileNotFoundError(f"no model preset {name!r}: {path} does not exist")
-    return OmegaConf.load(path)
+    # the preset reads R-Net's input width from the ablation group; summarise the full model (4 maps)
+    root = OmegaConf.merge({"ablation": OmegaConf.load(CONF_DIR.parent / "ablation" / "full.yaml")},
+                           {"model": OmegaConf.load(path)})
+    return root.model
 
 
 def example_inputs(key: str, net: nn.Module, batch: int, device: torch.device | str) -> tuple[torch.Tensor, ...]:

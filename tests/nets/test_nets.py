@@ -155,7 +155,7 @@ def test_summary_cli_prints_both_presets(capsys: pytest.CaptureFixture[str]) -> 
 @pytest.mark.parametrize("preset", ["paper", "cpu"])
 def test_configs_instantiate_through_hydra_compose(preset: str) -> None:
     with initialize_config_dir(config_dir=str(CONF_DIR.parent), version_base=None):
-        cfg = compose(config_name=None, overrides=[f"+model={preset}"])
+        cfg = compose(config_name=None, overrides=[f"+model={preset}", "+ablation=full"])
     assert cfg.model.preset == preset
     with torch.device("meta"):
         nets = {key: instantiate(cfg.model[key]) for key in NETS}
