@@ -259,18 +259,33 @@ def run_pipeline(cfg: DictConfig) -> dict:
                      "model": cfg.model.preset, "seed": cfg.seed,
                      "checkpoints": {k: str(v) for k, v in checkpoints.items()}}
     if cfg.evaluate:
-        results = evaluate(cfg, last_stage, checkpoints[last_stage], datamodule)
-        index = datamodule.datasets["test"].index
-        write_per_sample(results.pop("per_sample"), out_dir / "per_sample.csv",
-                         lambda m, v: float(index.meta[m, v, 0]))
-        metrics["test"] = results
+        metrics["test"] = cached_evaluation(cfg, last_stage, checkpoints[last_stage], datamodule, out_dir)
         if "coarse" in checkpoints:
             metrics["before_refine"] = coarse_reference(cfg, checkpoints["coarse"], datamodule)
         metrics["protocol"] = datamodule.protocol()
-    metrics["wall_time_s"] = round(time.perf_counter() - started, 1)
+    # metrics.json holds only what the model measured (identical across identical runs); timing goes beside it
     atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, indent=2))
+    atomic_write_text(out_dir / "timing.json", json.dumps({"wall_time_s": round(time.perf_counter() - started, 1)}))
     log.info("metrics → %s", out_dir / "metrics.json")
     return metrics
+
+
+def cached_evaluation(cfg: DictConfig, stage: str, checkpoint: Path, datamodule, out_dir: Path) -> dict:
+    """Test metrics of a checkpoint, cached beside it per (protocol, test hull): a rerun sweep skips
+    finished jobs. Writes per_sample.csv into ``out_dir``."""
+    key = _digest({"protocol": datamodule.protocol(), "test_hull": cfg.ablation.test_hull, "stage": stage,
+                   "hull": OmegaConf.to_container(cfg.hull, resolve=True)})
+    cache, rows = checkpoint.parent / f"eval-{key}.json", checkpoint.parent / f"eval-{key}.csv"
+    if cache.is_file() and rows.is_file() and cache.stat().st_mtime >= checkpoint.stat().st_mtime:
+        log.info("evaluation of %s reused from %s", checkpoint, cache)
+        atomic_write_text(out_dir / "per_sample.csv", rows.read_text())
+        return json.loads(cache.read_text())
+    results = evaluate(cfg, stage, checkpoint, datamodule)
+    index = datamodule.datasets["test"].index
+    write_per_sample(results.pop("per_sample"), rows, lambda m, v: float(index.meta[m, v, 0]))
+    atomic_write_text(out_dir / "per_sample.csv", rows.read_text())
+    atomic_write_text(cache, json.dumps(results, indent=2))
+    return results
 
 
 def module_from_checkpoint(path: str | Path, map_location: str = "cpu"):

@@ -1,0 +1,244 @@
+"""``python -m psvh.bench [--device cpu|cuda] [--quick]`` (``make bench``): speed against the machine's limit.
+
+Measured in one process, so every figure is comparable with the matmul reference beside it:
+
+* forward ms/image at batch 24 of the full network (V, S, P, PSVH layer, R) for the ``cpu`` and ``paper``
+  presets, their GFLOPs/image (FlopCounterMode), and achieved GFLOP/s ÷ the GFLOP/s of a large matmul in the
+  dtype the network runs in (bf16 under autocast where the CPU has AMX, else float32);
+* the PSVH layer's share of a finetune forward+backward step;
+* training images/s per stage (``cpu`` preset, real Lightning stages on generated data);
+* data generation views/s and data-loader images/s against what training consumes;
+* peak RSS.
+
+Writes ``outputs/bench/latest.json`` (atomically) and prints a table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import resource
+import sys
+import tempfile
+import time
+from contextlib import nullcontext
+from pathlib import Path
+
+import torch
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+from torch.utils.flop_counter import FlopCounterMode
+
+from psvh.io import atomic_write_text
+from psvh.run import cpu_precision
+
+REPO = Path(__file__).resolve().parents[1]
+BATCH = 24
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+
+
+def _timeit(fn, device: torch.device, repeat: int, warmup: int = 1) -> float:
+    """Median seconds per call."""
+    for _ in range(warmup):
+        fn()
+    _sync(device)
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        fn()
+        _sync(device)
+        times.append(time.perf_counter() - start)
+    return sorted(times)[len(times) // 2]
+
+
+def _autocast(device: torch.device, dtype: torch.dtype | None):
+    return torch.autocast(device.type, dtype=dtype) if dtype is not None else nullcontext()
+
+
+def matmul_gflops(device: torch.device, dtype: torch.dtype, n: int = 4096) -> float:
+    """GFLOP/s of an n×n×n matmul in ``dtype``: the practical compute limit of this machine."""
+    a = torch.randn(n, n, device=device, dtype=dtype)
+    b = torch.randn(n, n, device=device, dtype=dtype)
+    seconds = _timeit(lambda: a @ b, device, repeat=5 if device.type == "cpu" else 20)
+    return 2 * n**3 / seconds / 1e9
+
+
+def build_model(preset: str, device: torch.device):
+    """The full network of a preset (untrained; speed does not depend on weights)."""
+    from psvh.stages import ReconstructionModule
+
+    root = OmegaConf.merge({"ablation": OmegaConf.load(REPO / "conf/ablation/full.yaml")},
+                           {"model": OmegaConf.load(REPO / f"conf/model/{preset}.yaml")},
+                           {"hull": OmegaConf.load(REPO / "conf/hull/default.yaml")})
+    nets = {k: instantiate(root.model[k]) for k in ("vnet", "snet", "pnet", "rnet")}
+    module = ReconstructionModule(**nets, hull=instantiate(root.hull), categories=["a"])
+    return module.to(device).eval()
+
+
+def fake_batch(device: torch.device, batch: int = BATCH) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(0)
+    K = torch.tensor([[149.84, 0, 64.5], [0, 149.84, 64.5], [0, 0, 1.0]]).expand(batch, 3, 3)
+    pose = torch.tensor([0.3, 0.93, 0.5, 0.0, 0.0, 2.0]).expand(batch, 6).clone()
+    data = {"image": torch.rand(batch, 3, 128, 128, generator=g),
+            "silhouette": (torch.rand(batch, 1, 128, 128, generator=g) > 0.5).float(),
+            "voxels": (torch.rand(batch, 1, 32, 32, 32, generator=g) > 0.8).float(),
+            "pose": pose, "K": K.contiguous(), "category": torch.zeros(batch, dtype=torch.long)}
+    return {k: v.to(device) for k, v in data.items()}
+
+
+def bench_forward(preset: str, device: torch.device, dtype, limit: float, repeat: int) -> dict:
+    module = build_model(preset, device)
+    batch = fake_batch(device)
+
+    def forward():
+        with torch.inference_mode(), _autocast(device, dtype):
+            module.predict_all(batch, "predicted")
+
+    with FlopCounterMode(display=False) as counter, torch.inference_mode():
+        module.predict_all(batch, "predicted")
+    gflops = counter.get_total_flops() / BATCH / 1e9
+    seconds = _timeit(forward, device, repeat)
+    achieved = gflops * BATCH / seconds
+    return {"ms_per_image": round(seconds / BATCH * 1e3, 3), "gflops_per_image": round(gflops, 3),
+            "achieved_gflops_per_s": round(achieved, 1), "fraction_of_matmul": round(achieved / limit, 3)}
+
+
+def bench_hull_share(device: torch.device, dtype, repeat: int) -> dict:
+    """PSVH forward+backward time ÷ a whole finetune forward+backward step (cpu preset, batch 24)."""
+    from psvh.stages.losses import occupancy_bce
+
+    module = build_model("cpu", device).train()
+    batch = fake_batch(device)
+
+    def step():
+        module.zero_grad(set_to_none=True)
+        with _autocast(device, dtype):
+            out = module.predict_all(batch, "predicted")
+            loss = occupancy_bce(out["refined_logits"], batch["voxels"]) + occupancy_bce(
+                out["silhouette_logits"], batch["silhouette"])
+        loss.backward()
+
+    silhouette = torch.rand(BATCH, 1, 128, 128, device=device, requires_grad=True)
+    pose = batch["pose"].clone().requires_grad_(True)
+
+    def hull_only():
+        module.hull(silhouette, pose, batch["K"]).sum().backward()
+
+    step_s = _timeit(step, device, repeat)
+    hull_s = _timeit(hull_only, device, repeat * 2)
+    return {"step_ms": round(step_s * 1e3, 2), "hull_fwd_bwd_ms": round(hull_s * 1e3, 2),
+            "hull_share_pct": round(100 * hull_s / step_s, 2)}
+
+
+def bench_training_and_data(device: torch.device, steps: int) -> dict:
+    """Images/s of each stage's real training loop, the loader alone, and data generation."""
+    import lightning as L
+    from hydra import compose, initialize_config_dir
+
+    from psvh.data.generate import generate_dataset
+    from psvh.pipeline import build_module
+
+    out: dict = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp) / "data"
+        start = time.perf_counter()
+        generate_dataset(root, models_per_category=4, seed=0, workers=2, progress=False)
+        out["generation_views_per_s"] = round(16 * 24 / (time.perf_counter() - start), 1)
+        overrides = ["+stage=finetune", f"data.root={root}", f"paths.output_root={tmp}/out",
+                     f"paths.output_dir={tmp}/out/run", "data.generate=null", "logger=none", "callbacks=none"]
+        if device.type == "cuda":
+            overrides.append("trainer=gpu")
+        with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
+            cfg = compose("config", overrides=overrides)
+        dm = instantiate(cfg.data)
+        dm.setup()
+        loader = dm.train_dataloader()
+        batch_size = cfg.data.batch_size
+        start, n = time.perf_counter(), 0
+        while n < 3 * steps:
+            for _ in loader:
+                n += 1
+                if n >= 3 * steps:
+                    break
+        out["loader_images_per_s"] = round(n * batch_size / (time.perf_counter() - start), 1)
+
+        class Timer(L.Callback):
+            def __init__(self):
+                self.times = []
+
+            def on_train_batch_start(self, *args):
+                self.t = time.perf_counter()
+
+            def on_train_batch_end(self, *args):
+                self.times.append(time.perf_counter() - self.t)
+
+        for stage in ("coarse", "refine", "finetune"):
+            module = build_module(cfg, stage, dm.category_names)
+            timer = Timer()
+            trainer = instantiate(cfg.trainer, max_steps=steps + 2, logger=False, callbacks=[timer],
+                                  enable_checkpointing=False, enable_progress_bar=False, limit_val_batches=0)
+            trainer.fit(module, datamodule=dm)
+            step = sorted(timer.times[2:])[len(timer.times[2:]) // 2]
+            out[f"train_{stage}_images_per_s"] = round(batch_size / step, 1)
+        fastest = max(out[f"train_{s}_images_per_s"] for s in ("coarse", "refine", "finetune"))
+        out["loader_over_training"] = round(out["loader_images_per_s"] / fastest, 2)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m psvh.bench", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
+    parser.add_argument("--quick", action="store_true", help="fewer repeats (for a smoke check)")
+    parser.add_argument("--out", type=Path, default=Path("outputs/bench/latest.json"))
+    args = parser.parse_args(argv)
+    device = torch.device(args.device)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        print("error: --device cuda but torch sees no CUDA device", file=sys.stderr)
+        return 2
+    use_bf16 = device.type == "cuda" or cpu_precision() == "bf16-mixed"
+    dtype = torch.bfloat16 if use_bf16 else None
+    torch.backends.cudnn.benchmark = True
+    repeat = 2 if args.quick else 5
+    report: dict = {"device": str(device), "machine": platform.processor() or platform.machine(),
+                    "threads": torch.get_num_threads(), "autocast": "bfloat16" if use_bf16 else "float32",
+                    "torch": torch.__version__, "batch": BATCH}
+    if device.type == "cuda":
+        report["gpu"] = torch.cuda.get_device_name()
+    limit = matmul_gflops(device, torch.bfloat16 if use_bf16 else torch.float32)
+    report["matmul_gflops_per_s"] = round(limit, 1)
+    report["forward"] = {p: bench_forward(p, device, dtype, limit, repeat if p == "cpu" else max(2, repeat // 2))
+                         for p in ("cpu", "paper")}
+    report["psvh_layer"] = bench_hull_share(device, dtype, repeat)
+    report["training"] = bench_training_and_data(device, steps=5 if args.quick else 15)
+    report["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
+    atomic_write_text(args.out, json.dumps(report, indent=2))
+    print(format_report(report))
+    print(f"→ {args.out}")
+    return 0
+
+
+def format_report(r: dict) -> str:
+    lines = [f"device {r['device']} ({r.get('gpu', r['machine'])}), {r['threads']} threads, {r['autocast']}",
+             f"matmul 4096³: {r['matmul_gflops_per_s']:.0f} GFLOP/s (the limit below is relative to this)", "",
+             f"{'preset':<8}{'ms/img':>10}{'GFLOPs/img':>12}{'GFLOP/s':>10}{'÷ matmul':>10}"]
+    for preset, f in r["forward"].items():
+        lines.append(f"{preset:<8}{f['ms_per_image']:>10.2f}{f['gflops_per_image']:>12.3f}"
+                     f"{f['achieved_gflops_per_s']:>10.0f}{f['fraction_of_matmul']:>10.2f}")
+    h, t = r["psvh_layer"], r["training"]
+    lines += ["", f"PSVH layer: {h['hull_fwd_bwd_ms']:.1f} ms of a {h['step_ms']:.0f} ms finetune step "
+              f"({h['hull_share_pct']:.1f} %)",
+              f"training images/s: coarse {t['train_coarse_images_per_s']}, refine {t['train_refine_images_per_s']}, "
+              f"finetune {t['train_finetune_images_per_s']}",
+              f"data: generation {t['generation_views_per_s']} views/s; loader {t['loader_images_per_s']} images/s "
+              f"= {t['loader_over_training']}× the fastest stage's consumption",
+              f"peak RSS {r['peak_rss_mb']:.0f} MB"]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
