@@ -9,6 +9,8 @@ stage is done) and ``config.yaml``; every checkpoint also carries the resolved c
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import json
 import logging
@@ -23,12 +25,45 @@ from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 from omegaconf import DictConfig, OmegaConf
 
-from psvh.io import atomic_write_text
+from psvh.io import atomic_write_text as _atomic_write_text
 
 log = logging.getLogger("psvh")
 CHAIN = ("coarse", "refine", "finetune")
 ALL_NETS = ("vnet", "snet", "pnet", "rnet")
 TRAINED_NETS = {"coarse": ("vnet", "snet", "pnet")}  # nets a stage's checkpoint holds trained weights for
+
+
+def is_rank_zero() -> bool:
+    """Global rank 0 (or no distributed run): the only process that writes files."""
+    from lightning.pytorch.utilities.rank_zero import rank_zero_only
+
+    return getattr(rank_zero_only, "rank", 0) == 0
+
+
+def atomic_write_text(path, text: str) -> None:
+    """Atomic write on global rank 0 only: DDP ranks run the same pipeline but never write."""
+    if is_rank_zero():
+        _atomic_write_text(path, text)
+
+
+@contextlib.contextmanager
+def stage_lock(folder: Path):
+    """Exclusive lock on a stage folder, so parallel sweep jobs (joblib launcher) that share a stage train
+    it once: the others wait, then find its final checkpoint. Only rank 0 locks (ranks move in step)."""
+    if not is_rank_zero():
+        yield
+        return
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / ".lock", "w") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            log.info("%s is being trained by another job; waiting for it", folder.name)
+            fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 class ConfigError(RuntimeError):
@@ -160,6 +195,11 @@ def build_trainer(cfg: DictConfig, stage: str, root: Path, max_steps: int | None
 def run_stage(cfg: DictConfig, stage: str, datamodule, upstream: Path | None) -> Path:
     """Train ``stage`` unless its final checkpoint exists; resume from ``last.ckpt`` if interrupted."""
     folder = stage_dir(cfg, stage)
+    with stage_lock(folder):
+        return _run_stage_locked(cfg, stage, datamodule, upstream, folder)
+
+
+def _run_stage_locked(cfg: DictConfig, stage: str, datamodule, upstream: Path | None, folder: Path) -> Path:
     final = folder / "final.ckpt"
     if final.is_file():
         log.info("%s: reusing %s (same config)", stage, final)
@@ -229,14 +269,28 @@ def write_per_sample(rows: list[dict], path: Path, azimuth_of) -> None:
     atomic_write_text(path, buffer.getvalue())
 
 
+def wait_for_dataset(datamodule, timeout_s: float = 3600.0) -> None:
+    if datamodule.generate is None:
+        return
+    deadline = time.monotonic() + timeout_s
+    while not (datamodule.root / "split.json").is_file():  # the generator writes split.json last
+        if time.monotonic() > deadline:
+            raise ConfigError(f"{datamodule.root}: rank 0 did not finish generating the dataset in {timeout_s} s")
+        time.sleep(2.0)
+
+
 def run_pipeline(cfg: DictConfig) -> dict:
     """``+stage=X``: train the missing stages of X's chain, then evaluate the last one → metrics.json."""
     started = time.perf_counter()
     out_dir = Path(cfg.paths.output_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    if is_rank_zero():
+        out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
     datamodule = instantiate(cfg.data)
-    datamodule.prepare_data()
+    if is_rank_zero():
+        datamodule.prepare_data()
+    else:  # ranks started together (torchrun, srun): wait for rank 0 to finish generating the data
+        wait_for_dataset(datamodule)
     datamodule.setup()
     chain = stage_chain(cfg)
     checkpoints: dict[str, Path] = {}
@@ -281,6 +335,9 @@ def cached_evaluation(cfg: DictConfig, stage: str, checkpoint: Path, datamodule,
         atomic_write_text(out_dir / "per_sample.csv", rows.read_text())
         return json.loads(cache.read_text())
     results = evaluate(cfg, stage, checkpoint, datamodule)
+    if not is_rank_zero():
+        results.pop("per_sample")
+        return results
     index = datamodule.datasets["test"].index
     write_per_sample(results.pop("per_sample"), rows, lambda m, v: float(index.meta[m, v, 0]))
     atomic_write_text(out_dir / "per_sample.csv", rows.read_text())
