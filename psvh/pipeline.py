@@ -286,6 +286,9 @@ def run_pipeline(cfg: DictConfig) -> dict:
     if is_rank_zero():
         out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
+    if cfg.data.root is None:
+        raise ConfigError("data.root is not set: add data.root=/path/to/R2N2 (the folder holding "
+                          "ShapeNetRendering/ and ShapeNetVox32/), or use data=synthetic")
     datamodule = instantiate(cfg.data)
     if is_rank_zero():
         datamodule.prepare_data()

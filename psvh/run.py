@@ -55,9 +55,14 @@ def main(cfg: DictConfig) -> float | None:
     if "stage" not in cfg:
         log.error("no stage chosen: add +stage=coarse, +stage=refine, +stage=finetune or +stage=eval")
         sys.exit(2)
+    missing = sorted(OmegaConf.missing_keys(cfg))
+    if missing:
+        log.error("required setting(s) missing: %s; add them on the command line, e.g. %s=...",
+                  ", ".join(missing), missing[0])
+        sys.exit(1)
     try:
         metrics = run_pipeline(cfg)
-    except (ConfigError, R2N2Error, PermissionError) as exc:
+    except (ConfigError, R2N2Error, PermissionError, FloatingPointError) as exc:
         if cfg.get("debug"):
             raise
         log.error("%s", exc)
@@ -67,5 +72,35 @@ def main(cfg: DictConfig) -> float | None:
     return after.get("mean")  # the objective, for Hydra sweepers
 
 
+def preflight(argv: list[str]) -> None:
+    """Fail with one sentence before Hydra tries to create its run folder in an unwritable place."""
+    import os
+    import tempfile
+    from pathlib import Path
+
+    root = os.environ.get("PSVH_OUTPUT_ROOT", "outputs")
+    for arg in argv:
+        if arg.startswith(("paths.output_root=", "hydra.run.dir=", "hydra.sweep.dir=")):
+            root = arg.split("=", 1)[1]
+    if "${" in root:
+        return
+    path = Path(root).absolute()
+    probe = path
+    while not probe.exists():
+        probe = probe.parent
+    ok = probe.is_dir() and os.access(probe, os.W_OK | os.X_OK)
+    if ok:
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+            tempfile.TemporaryFile(dir=path).close()
+        except OSError:
+            ok = False
+    if not ok:
+        print(f"error: the output folder {path} is not writable; set PSVH_OUTPUT_ROOT or paths.output_root= to "
+              "a folder you can write to", file=sys.stderr)
+        sys.exit(1)
+
+
 if __name__ == "__main__":
+    preflight(sys.argv[1:])
     main()

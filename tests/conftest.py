@@ -24,3 +24,53 @@ def real_r2n2_root(shared_data: Path) -> Path:
     if not root.is_dir():
         pytest.skip(f"{root} is absent: the real R2N2 samples live beside the checkout")
     return root
+
+
+# ------------------------------------------------------------------ pipeline fixtures (config, stages, pipeline)
+REPO_ROOT = Path(__file__).resolve().parents[1]
+CONF_DIR = REPO_ROOT / "conf"
+TINY_CATEGORIES = ("car", "chair")
+
+
+@pytest.fixture(scope="session")
+def tiny_r2n2(tmp_path_factory) -> Path:
+    """A generated R2N2 tree shared by the config, stage and pipeline tests: car + chair, 3 models each
+    (split.json: 1 train, 1 val, 1 test per category), 4 rendered views per model."""
+    from psvh.data.generate import generate_dataset
+
+    root = tmp_path_factory.mktemp("tiny_r2n2")
+    return generate_dataset(root, models_per_category=3, seed=0, workers=1, categories=list(TINY_CATEGORIES),
+                            progress=False, views=4)
+
+
+@pytest.fixture(scope="session")
+def tiny_overrides(tiny_r2n2: Path) -> list[str]:
+    """Overrides shrinking the real config to the tiny dataset: 2 views, batch 2, 1 step per stage, one
+    validation batch, no progress bar (so the whole chain trains in seconds on a CPU)."""
+    return [f"data.root={tiny_r2n2}", "data.generate=null", f"data.categories=[{','.join(TINY_CATEGORIES)}]",
+            "data.views=2", "data.batch_size=2", "data.eval_batch_size=4",
+            "training.checkpoint_every_n_steps=1",
+            "training.coarse.max_steps=1", "training.coarse.val_check_interval=1",
+            "training.refine.max_steps=1", "training.refine.val_check_interval=1",
+            "training.finetune.max_steps=1", "training.finetune.val_check_interval=1",
+            "trainer.limit_val_batches=1", "trainer.log_every_n_steps=1", "+trainer.enable_progress_bar=false",
+            "~callbacks.progress_bar", "callbacks.rerun.num_samples=2"]
+
+
+@pytest.fixture(scope="session")
+def compose_psvh(tmp_path_factory):
+    """``compose_psvh(*overrides, output_root=None, output_dir=None)`` → the real config composed outside a
+    Hydra app (``paths.output_dir`` would interpolate ``${hydra:runtime.output_dir}``, so it is set here)."""
+    from hydra import compose, initialize_config_dir
+
+    import psvh.run  # noqa: F401  registers the psvh_cpu_precision resolver
+
+    default_root = tmp_path_factory.mktemp("psvh_out")
+
+    def _compose(*overrides: str, output_root: Path | None = None, output_dir: Path | None = None):
+        root = Path(output_root or default_root)
+        paths = [f"paths.output_root={root}", f"paths.output_dir={output_dir or root / 'run'}"]
+        with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+            return compose(config_name="config", overrides=[*paths, *overrides])
+
+    return _compose

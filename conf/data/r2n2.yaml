@@ -3,5 +3,5 @@
 defaults:
   - synthetic
   - _self_
-root: ???               # data.root=/path/to/r2n2
+root: null              # required: data.root=/path/to/R2N2
 generate: null

@@ -57,7 +57,7 @@ def test_layout_matches_r2n2(clean):
             assert ip == "0" and fov == "25"
         vox = read_binvox(clean / "ShapeNetVox32" / synset / mid / "model.binvox")
         assert vox.occupancy.shape == (32, 32, 32) and vox.occupancy.any()
-        assert vox.scale == pytest.approx(-2 * vox.translate.min(), rel=1e-6)   # centred: m = -s/2
+        assert vox.scale == pytest.approx(-2 * vox.translate.min(), rel=1e-5)   # centred: m = -s/2 (6 digits)
         ext = -2 * vox.translate
         assert np.linalg.norm(ext) == pytest.approx(1.0, rel=1e-6)            # bbox diagonal 1
         assert vox.scale == pytest.approx(ext.max(), rel=1e-6)

@@ -1,0 +1,204 @@
+"""The stage LightningModules on one tiny batch of the generated dataset, without a Trainer: what each stage
+trains, what R-Net sees, which hull it gets, loss checks and the per-net optimiser."""
+
+from __future__ import annotations
+
+import warnings
+
+import pytest
+import torch
+from hydra.utils import instantiate
+
+from psvh.hull import visual_hull
+from psvh.pipeline import build_module
+from psvh.stages import CoarseStage, FinetuneStage, RefineStage, rnet_input_maps
+
+NETS = ("vnet", "snet", "pnet", "rnet")
+TRAINS = {"coarse": {"vnet", "snet", "pnet"}, "refine": {"rnet"}, "finetune": set(NETS)}
+CLASSES = {"coarse": CoarseStage, "refine": RefineStage, "finetune": FinetuneStage}
+
+
+@pytest.fixture(scope="module")
+def batch(compose_psvh, tiny_overrides) -> dict:
+    """One training item (image, silhouette, voxels, pose, K, ...) of the tiny dataset, backgrounds off."""
+    cfg = compose_psvh(*tiny_overrides, "data.background_prob=0")
+    dm = instantiate(cfg.data)
+    dm.prepare_data()
+    dm.setup()
+    return {k: v[:1] for k, v in next(iter(dm.train_dataloader())).items()}
+
+
+@pytest.fixture(scope="module")
+def make_module(compose_psvh, tiny_overrides):
+    """``make_module(stage, *overrides)``: the stage's LightningModule built as the pipeline builds it."""
+
+    def _make(stage: str, *overrides: str):
+        cfg = compose_psvh(*tiny_overrides, *overrides)
+        return build_module(cfg, stage, ["car", "chair"])
+
+    return _make
+
+
+def _snapshot(module) -> dict[str, dict[str, torch.Tensor]]:
+    return {n: {k: v.detach().clone() for k, v in getattr(module, n).state_dict().items()} for n in NETS}
+
+
+def _changed(before: dict, module) -> set[str]:
+    after = _snapshot(module)
+    return {n for n in NETS if any(not torch.equal(before[n][k], after[n][k]) for k in before[n])}
+
+
+def _optimizer_step(module, batch) -> torch.Tensor:
+    """One training step as Lightning runs it: train mode, epoch hook, zero_grad, loss, backward, step."""
+    optim = module.configure_optimizers()["optimizer"]
+    module.train()
+    module.on_train_epoch_start()
+    optim.zero_grad()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # self.log without a Trainer
+        loss = module.training_step(batch, 0)
+    loss.backward()
+    optim.step()
+    return loss
+
+
+@pytest.mark.parametrize("stage", ["coarse", "refine", "finetune"])
+def test_training_step_trains_only_its_nets(make_module, batch, stage):
+    module = make_module(stage)
+    assert isinstance(module, CLASSES[stage]) and module.stage_name == stage
+    before = _snapshot(module)
+    loss = _optimizer_step(module, batch)
+    assert loss.dim() == 0 and torch.isfinite(loss) and loss.requires_grad
+    assert _changed(before, module) == TRAINS[stage]
+
+
+def test_refine_keeps_frozen_nets_in_eval_mode(make_module):
+    module = make_module("refine")
+    module.train()
+    module.on_train_epoch_start()
+    assert not any(getattr(module, n).training for n in ("vnet", "snet", "pnet"))
+    assert module.rnet.training
+    assert not any(p.requires_grad for n in ("vnet", "snet", "pnet") for p in getattr(module, n).parameters())
+
+
+def test_rnet_input_maps_contents():
+    torch.manual_seed(0)
+    V, H = torch.rand(2, 1, 4, 4, 4), torch.rand(2, 1, 4, 4, 4)
+    assert torch.equal(rnet_input_maps(V, H, 1), V)
+    assert torch.equal(rnet_input_maps(V, None, 1), V)
+    two = rnet_input_maps(V, H, 2)
+    assert two.shape == (2, 2, 4, 4, 4) and torch.equal(two[:, :1], V) and torch.equal(two[:, 1:], H)
+    four = rnet_input_maps(V, H, 4)
+    assert four.shape == (2, 4, 4, 4, 4)
+    for c, ref in enumerate((V, H, V * (1 - H), H * (1 - V))):
+        torch.testing.assert_close(four[:, c:c + 1], ref, rtol=0, atol=0)
+    with pytest.raises(ValueError, match="needs a hull"):
+        rnet_input_maps(V, None, 4)
+    with pytest.raises(ValueError, match="1, 2 or 4 input maps, got 3"):
+        rnet_input_maps(V, H, 3)
+
+
+@pytest.mark.parametrize(("ablation", "channels"), [("full", 4), ("no_prob_maps", 2), ("no_hull", 1)])
+def test_ablation_changes_what_rnet_sees(make_module, batch, ablation, channels):
+    module = make_module("refine", f"ablation={ablation}").eval()
+    seen = []
+    module.rnet.register_forward_pre_hook(lambda _, args: seen.append(args[0].detach().clone()))
+    with torch.no_grad():
+        coarse_logits = module.vnet(batch["image"])
+        out = module.refine(batch, {"coarse_logits": coarse_logits}, module.train_hull)
+    (maps,) = seen
+    assert maps.shape == (1, channels, 32, 32, 32)
+    V = torch.sigmoid(coarse_logits.float())
+    torch.testing.assert_close(maps[:, 0:1], V)
+    if channels == 1:
+        assert "hull" not in out
+        return
+    H = visual_hull(batch["silhouette"], batch["pose"], batch["K"])  # refine: the GT hull
+    torch.testing.assert_close(out["hull"], H)
+    torch.testing.assert_close(maps[:, 1:2], H)
+    if channels == 4:
+        torch.testing.assert_close(maps[:, 2:3], V * (1 - H))
+        torch.testing.assert_close(maps[:, 3:4], H * (1 - V))
+
+
+def test_make_hull_sources(make_module, batch):
+    module = make_module("finetune")
+    K = batch["K"]
+    fake_sil = torch.rand_like(batch["silhouette"])
+    fake_pose = batch["pose"] + torch.tensor([0.05, -0.03, 0.02, 3.0, -2.0, 0.1])
+    gt = visual_hull(batch["silhouette"], batch["pose"], K)
+    pred = visual_hull(fake_sil, fake_pose, K)
+    assert not torch.allclose(gt, pred)
+    # gt ignores the predictions it is given; predicted uses exactly them
+    torch.testing.assert_close(module.make_hull(batch, "gt", fake_sil, fake_pose), gt)
+    torch.testing.assert_close(module.make_hull(batch, "predicted", fake_sil, fake_pose), pred)
+    assert module.make_hull(batch, "none", fake_sil, fake_pose) is None
+    assert make_module("finetune", "ablation=no_hull").make_hull(batch, "gt") is None
+
+
+def test_predicted_hull_comes_from_snet_and_pnet(make_module, batch):
+    module = make_module("finetune").eval()
+    with torch.no_grad():
+        out = module.predict_all(batch, "predicted")
+    expected = visual_hull(torch.sigmoid(out["silhouette_logits"].float()), out["pose"].float(), batch["K"])
+    torch.testing.assert_close(out["hull"], expected)
+    assert not torch.allclose(out["hull"], visual_hull(batch["silhouette"], batch["pose"], batch["K"]))
+
+
+def test_finetune_gradient_reaches_pnet_through_the_hull(make_module, batch):
+    module = make_module("finetune", "training.finetune.module.pose_weight=0",
+                         "training.finetune.module.aux_weight=0")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        module.training_step(batch, 0).backward()
+    grads = [p.grad for p in module.pnet.parameters() if p.grad is not None]
+    assert grads and any(g.abs().sum() > 0 for g in grads)  # only the PSVH layer links V+ to the pose
+
+
+@pytest.mark.parametrize(("stage", "key", "term"),
+                         [("coarse", "voxels", "voxel"), ("coarse", "pose", "pose"),
+                          ("refine", "voxels", "refined"), ("finetune", "pose", "pose")])
+def test_nonfinite_loss_names_stage_step_and_term(make_module, batch, monkeypatch, stage, key, term):
+    module = make_module(stage)
+    monkeypatch.setattr(type(module), "global_step", property(lambda self: 7))
+    bad = dict(batch, **{key: torch.full_like(batch[key], float("nan"))})
+    if stage == "finetune":
+        bad["silhouette"] = batch["silhouette"]  # predicted hull: only the pose term is NaN
+    with pytest.raises(FloatingPointError, match=rf"stage '{stage}': loss term '{term}' is nan at step 7"):
+        module.training_step(bad, 0)
+
+
+def test_per_net_learning_rates_and_milestones(make_module):
+    module = make_module("coarse", "training.coarse.module.lr={vnet: 1e-3, snet: 2e-3, pnet: 3e-4}",
+                         "training.coarse.module.milestones={vnet: [2], snet: [2, 4], pnet: [3]}")
+    optim = module.configure_optimizers()
+    opt, sched = optim["optimizer"], optim["lr_scheduler"]["scheduler"]
+    assert optim["lr_scheduler"]["interval"] == "step"
+    groups = {g["name"]: g for g in opt.param_groups}
+    assert set(groups) == {"vnet", "snet", "pnet"}  # R-Net is frozen in coarse: no group
+    for name, group in groups.items():
+        assert {id(p) for p in group["params"]} == {id(p) for p in getattr(module, name).parameters()}
+
+    def lrs():
+        return {n: g["lr"] for n, g in groups.items()}
+
+    expected = {0: (1e-3, 2e-3, 3e-4), 1: (1e-3, 2e-3, 3e-4), 2: (1e-4, 2e-4, 3e-4), 3: (1e-4, 2e-4, 3e-5),
+                4: (1e-4, 2e-5, 3e-5)}
+    for step in range(5):
+        assert lrs() == pytest.approx(dict(zip(("vnet", "snet", "pnet"), expected[step]))), step
+        opt.step()
+        sched.step()
+
+
+def test_refine_and_finetune_optimise_their_nets(make_module):
+    refine = make_module("refine").configure_optimizers()["optimizer"]
+    assert [g["name"] for g in refine.param_groups] == ["rnet"]
+    finetune = make_module("finetune", "training.finetune.module.lr.pnet=5e-6")
+    groups = {g["name"]: g["lr"] for g in finetune.configure_optimizers()["optimizer"].param_groups}
+    assert groups == pytest.approx({"vnet": 1e-4, "snet": 1e-4, "pnet": 5e-6, "rnet": 1e-4})
+
+
+def test_missing_learning_rate_is_a_clear_error(make_module):
+    module = make_module("finetune", "~training.finetune.module.lr.rnet")
+    with pytest.raises(ValueError, match=r"no learning rate for \['rnet'\]"):
+        module.configure_optimizers()

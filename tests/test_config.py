@@ -1,0 +1,208 @@
+"""Every Hydra config group composes, resolves and (where cheap) instantiates; bad choices fail loudly."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+
+REPO = Path(__file__).resolve().parents[1]
+CONF = REPO / "conf"
+
+EXPECTED_CHOICES = {
+    "data": {"synthetic", "r2n2"}, "model": {"cpu", "paper"}, "hull": {"default"},
+    "ablation": {"full", "no_hull", "gt_hull", "no_prob_maps", "no_finetune"}, "training": {"default", "paper"},
+    "trainer": {"cpu", "gpu", "ddp"}, "logger": {"csv", "tensorboard", "none"},
+    "callbacks": {"default", "none", "rerun"}, "experiment": {"smoke"},
+    "stage": {"coarse", "refine", "finetune", "eval"}, "paths": {"default"},
+}
+RNET_INPUTS = {"full": 4, "no_hull": 1, "gt_hull": 4, "no_prob_maps": 2, "no_finetune": 4}
+
+
+def _choices(group: str) -> list[str]:
+    return sorted(p.stem for p in (CONF / group).glob("*.yaml"))
+
+
+ALL_CHOICES = [(g, c) for g in sorted(EXPECTED_CHOICES) for c in _choices(g)]
+
+
+def _override(group: str, choice: str) -> list[str]:
+    out = [f"+stage={choice}" if group == "stage" else f"{group}={choice}"]
+    if group == "data" and choice == "r2n2":
+        out.append("data.root=/nonexistent/r2n2")
+    return out
+
+
+def test_groups_hold_the_documented_choices():
+    assert {g: set(_choices(g)) for g in EXPECTED_CHOICES} == EXPECTED_CHOICES
+
+
+@pytest.mark.parametrize(("group", "choice"), ALL_CHOICES, ids=[f"{g}={c}" for g, c in ALL_CHOICES])
+def test_every_choice_composes_and_resolves(compose_psvh, group, choice):
+    cfg = compose_psvh(*_override(group, choice))
+    OmegaConf.resolve(cfg)  # every interpolation (incl. the psvh_cpu_precision resolver) resolves
+    assert not OmegaConf.missing_keys(cfg), OmegaConf.missing_keys(cfg)
+    if group == "stage":
+        assert cfg.stage.name == choice
+    if group == "ablation":
+        assert cfg.ablation.name == choice
+    if group == "model":
+        assert cfg.model.preset == choice
+    assert cfg.trainer.precision in ("32-true", "bf16-mixed")
+
+
+def test_r2n2_needs_a_root(compose_psvh):
+    """``data=r2n2`` without ``data.root`` stops with one sentence naming the setting."""
+    from psvh.pipeline import ConfigError, run_pipeline
+
+    cfg = compose_psvh("data=r2n2")
+    assert cfg.data.generate is None and cfg.data.root is None
+    with pytest.raises(ConfigError, match="data.root is not set"):
+        run_pipeline(cfg)
+
+
+def test_smoke_experiment_overrides_only_what_it_names(compose_psvh):
+    base, smoke = compose_psvh(), compose_psvh("experiment=smoke")
+    assert smoke.data.generate.models_per_category == 5 and smoke.training.coarse.max_steps == 12
+    assert smoke.training.coarse.module == base.training.coarse.module  # schedule shape untouched
+    assert smoke.model == base.model and smoke.hull == base.hull
+
+
+@pytest.mark.parametrize("ablation", sorted(RNET_INPUTS))
+def test_ablation_sets_rnet_in_channels(compose_psvh, ablation):
+    cfg = compose_psvh(f"ablation={ablation}")
+    assert cfg.model.rnet.in_channels == RNET_INPUTS[ablation]
+    rnet = instantiate(cfg.model.rnet)
+    assert rnet.in_channels == RNET_INPUTS[ablation]
+    assert cfg.training.refine.module.train_hull == cfg.ablation.refine_hull
+    assert cfg.training.finetune.module.train_hull == cfg.ablation.finetune_hull
+
+
+def test_cpu_nets_and_hull_instantiate(compose_psvh):
+    from psvh.hull import VisualHull
+    from psvh.nets import PNet, RNet, SNet, VNet
+
+    cfg = compose_psvh("model=cpu")
+    nets = {n: instantiate(cfg.model[n]) for n in ("vnet", "snet", "pnet", "rnet")}
+    for name, cls in zip(nets, (VNet, SNet, PNet, RNet)):
+        assert isinstance(nets[name], cls)
+    hull = instantiate(cfg.hull)
+    assert isinstance(hull, VisualHull) and hull.resolution == 32
+    image = torch.rand(1, 3, 128, 128)
+    with torch.no_grad():
+        assert nets["vnet"](image).shape == (1, 1, 32, 32, 32)
+        assert nets["snet"](image).shape == (1, 1, 128, 128)
+        assert nets["pnet"](image).shape == (1, 6)
+
+
+def test_paper_nets_instantiate_on_meta_device(compose_psvh):
+    cfg = compose_psvh("model=paper")
+    with torch.device("meta"):
+        nets = {n: instantiate(cfg.model[n]) for n in ("vnet", "snet", "pnet", "rnet")}
+    assert nets["rnet"].in_channels == 4
+    assert sum(p.numel() for p in nets["vnet"].parameters()) > sum(
+        p.numel() for p in instantiate(compose_psvh().model.vnet).parameters())
+
+
+@pytest.mark.parametrize("training", ["default", "paper"])
+def test_training_modules_instantiate_with_per_net_lrs(compose_psvh, training):
+    from psvh.pipeline import build_module
+
+    cfg = compose_psvh(f"training={training}")
+    for stage in ("coarse", "refine", "finetune"):
+        module = build_module(cfg, stage, ["car"])
+        optim = module.configure_optimizers()
+        groups = {g["name"]: g["lr"] for g in optim["optimizer"].param_groups}
+        assert groups == pytest.approx(dict(cfg.training[stage].module.lr))
+        assert optim["lr_scheduler"]["interval"] == "step"
+    if training == "paper":
+        assert cfg.training.coarse.module.lr.pnet == pytest.approx(1e-5)
+        assert list(cfg.training.coarse.module.milestones.vnet) == [20000, 60000]
+
+
+@pytest.mark.parametrize("callbacks", ["default", "rerun", "none"])
+def test_callbacks_instantiate(compose_psvh, callbacks):
+    from psvh.callbacks import RerunLogger
+
+    cfg = compose_psvh(f"callbacks={callbacks}")
+    built = {k: instantiate(v) for k, v in cfg.callbacks.items()}
+    expected = {"default": {"progress_bar", "lr_monitor", "rerun"}, "rerun": {"rerun"}, "none": set()}[callbacks]
+    assert set(built) == expected
+    if "rerun" in built:
+        assert isinstance(built["rerun"], RerunLogger) and built["rerun"].filename == "recording.rrd"
+
+
+@pytest.mark.parametrize("logger", ["csv", "tensorboard", "none"])
+def test_loggers_instantiate(compose_psvh, tmp_path, logger):
+    from lightning.pytorch.loggers import CSVLogger
+
+    cfg = compose_psvh(f"logger={logger}", output_dir=tmp_path)
+    expected = {"csv": {"csv"}, "tensorboard": {"csv", "tensorboard"}, "none": set()}[logger]
+    assert set(cfg.logger) == expected
+    for name, node in cfg.logger.items():
+        assert node.save_dir == str(tmp_path)
+        if name == "tensorboard":
+            try:
+                import tensorboard  # noqa: F401
+            except ImportError:
+                continue  # optional extra psvh[tensorboard]; composition is still checked above
+        built = instantiate(node, version="coarse")
+        assert Path(built.save_dir) == tmp_path
+        if name == "csv":
+            assert isinstance(built, CSVLogger)
+
+
+def test_trainers_compose(compose_psvh, tmp_path):
+    cpu = compose_psvh("trainer=cpu")
+    trainer = instantiate(cpu.trainer, logger=False, enable_checkpointing=False, default_root_dir=str(tmp_path))
+    assert trainer.num_devices == 1
+    gpu, ddp = compose_psvh("trainer=gpu").trainer, compose_psvh("trainer=ddp").trainer
+    assert (gpu.accelerator, gpu.precision) == ("gpu", "bf16-mixed")
+    assert (ddp.strategy, ddp.devices, ddp.accelerator) == ("ddp", 2, "auto")
+    assert ddp.limit_val_batches == cpu.trainer.limit_val_batches  # inherits cpu's defaults
+
+
+@pytest.mark.parametrize("data", ["synthetic", "r2n2"])
+def test_datamodule_instantiates_without_setup(compose_psvh, data):
+    from psvh.data.datamodule import R2N2DataModule
+
+    cfg = compose_psvh(*_override("data", data))
+    dm = instantiate(cfg.data)
+    assert isinstance(dm, R2N2DataModule)
+    assert dm.category_names == ["car", "airplane", "chair", "couch"]
+    assert (dm.generate is None) == (data == "r2n2")
+    if data == "synthetic":
+        assert dm.generate == {"models_per_category": 100, "seed": 0, "workers": 2}
+        assert dm.root.name == "synthetic-n100-seed0"
+
+
+# ------------------------------------------------------------------ the command line
+def _run_cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PSVH_OUTPUT_ROOT": str(cwd), "HYDRA_FULL_ERROR": "0"}
+    env.pop("PSVH_CACHE_DIR", None)
+    return subprocess.run([sys.executable, "-m", "psvh.run", *args, f"paths.output_root={cwd}"], cwd=REPO,
+                          env=env, capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize(("override", "group"), [("+stage=finetun", "stage"), ("ablation=nope", "ablation")])
+def test_unknown_choice_lists_the_options(tmp_path, override, group):
+    args = [override] if group == "stage" else [override, "+stage=eval"]
+    proc = _run_cli(*args, cwd=tmp_path)
+    assert proc.returncode != 0
+    assert f"Available options in '{group}'" in proc.stderr
+    for option in EXPECTED_CHOICES[group]:
+        assert f"\t{option}\n" in proc.stderr, proc.stderr
+
+
+def test_missing_stage_exits_2_with_a_hint(tmp_path):
+    proc = _run_cli(cwd=tmp_path)
+    assert proc.returncode == 2
+    out = proc.stdout + proc.stderr
+    assert "no stage chosen" in out and "+stage=finetune" in out
+    assert not (tmp_path / "stages").exists()  # nothing was trained
