@@ -52,9 +52,11 @@ pnet:
   feature_dim: 256
   angle_hidden: 128
   num_categories: 1
-  pose_mean: [0.5, 0.5, 0.5, 0.0, 0.0, 2.0]
+  pose_mean: [0.5, 0.924, 0.5, 0.0, 0.0, 2.0]    # R2N2: theta2 = -27.5 deg elevation, theta3 = 0.5
   pose_scale: [0.25, 0.25, 0.25, 5.0, 5.0, 0.5]
   head_init_gain: 0.1
+  angle_head: bins                 # classify each angle into bins (+ residual): learns the azimuth in the CPU budget
+  angle_bins: 24
 
 rnet:
   _target_: psvh.nets.RNet

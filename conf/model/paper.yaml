@@ -37,6 +37,7 @@ pnet:
   pose_mean: [0.5, 0.5, 0.5, 0.0, 0.0, 2.0]     # [θ1, θ2, θ3 (turns), t_u, t_v (px), t_Z (grid units)]
   pose_scale: [0.25, 0.25, 0.25, 5.0, 5.0, 0.5]
   head_init_gain: 0.1
+  angle_head: direct               # the paper: three Euler angles regressed directly
 
 rnet:
   _target_: psvh.nets.RNet

@@ -46,20 +46,37 @@ def upconv3d(in_channels: int, out_channels: int, bias: bool = True) -> nn.ConvT
     return nn.ConvTranspose3d(in_channels, out_channels, 3, stride=2, padding=1, output_padding=1, bias=bias)
 
 
+NORMS = ("none", "batch", "group")
+
+
+def norm2d(kind: str, channels: int) -> nn.Module:
+    """Normalisation after a 2D conv: ``none`` (the official code), ``batch`` or ``group`` (8 groups).
+    The ``cpu`` preset normalises its encoders: without it these plain nets need tens of thousands of steps
+    to learn the azimuth, far beyond a laptop budget."""
+    if kind == "none":
+        return nn.Identity()
+    if kind == "batch":
+        return nn.BatchNorm2d(channels)
+    if kind == "group":
+        return nn.GroupNorm(min(8, channels), channels)
+    raise ValueError(f"norm must be one of {NORMS}, got {kind!r}")
+
+
 class ResBlock2d(nn.Module):
     """Encoder residual block: ``lrelu(conv1x1(x)) + [lrelu(conv3x3)]×convs (x)``.
 
     Shape: ``B×in_channels×H×W -> B×out_channels×H×W``.
     """
 
-    def __init__(self, in_channels: int, out_channels: int, convs: int = 2) -> None:
+    def __init__(self, in_channels: int, out_channels: int, convs: int = 2, norm: str = "none") -> None:
         super().__init__()
         if convs < 1:
             raise ValueError(f"ResBlock2d needs at least one 3x3 conv, got convs={convs}")
-        self.shortcut = nn.Sequential(conv2d(in_channels, out_channels, 1), activation())
+        self.shortcut = nn.Sequential(conv2d(in_channels, out_channels, 1), norm2d(norm, out_channels), activation())
         layers: list[nn.Module] = []
         for i in range(convs):
-            layers += [conv2d(in_channels if i == 0 else out_channels, out_channels, 3), activation()]
+            layers += [conv2d(in_channels if i == 0 else out_channels, out_channels, 3), norm2d(norm, out_channels),
+                       activation()]
         self.body = nn.Sequential(*layers)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -70,10 +87,11 @@ class PlainBlock2d(nn.Sequential):
     """``convs`` plain 3×3 convolutions; ``linear=True`` drops the activations (as in the official code,
     whose 16² stage and 128² stem have none). Shape: ``B×in×H×W -> B×out×H×W``."""
 
-    def __init__(self, in_channels: int, out_channels: int, convs: int = 2, linear: bool = False) -> None:
+    def __init__(self, in_channels: int, out_channels: int, convs: int = 2, linear: bool = False,
+                 norm: str = "none") -> None:
         layers: list[nn.Module] = []
         for i in range(convs):
-            layers.append(conv2d(in_channels if i == 0 else out_channels, out_channels, 3))
+            layers += [conv2d(in_channels if i == 0 else out_channels, out_channels, 3), norm2d(norm, out_channels)]
             if not linear:
                 layers.append(activation())
         super().__init__(*layers)

@@ -16,7 +16,7 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
-from psvh.nets.blocks import PlainBlock2d, ResBlock2d, activation, check_image, conv2d, per_stage
+from psvh.nets.blocks import PlainBlock2d, ResBlock2d, activation, check_image, conv2d, norm2d, per_stage
 
 STAGE_KINDS = ("res", "plain", "conv", "none")
 NUM_STAGES = 5
@@ -51,6 +51,7 @@ class ImageEncoder(nn.Module):
             its channels must equal the previous ones).
         block_convs: 3×3 convs per ``res``/``plain`` stage, an int or one per stage (paper 2).
         feature_dim: output of the final FC layer (paper 1024); ``None`` = no FC (S-Net needs none).
+        norm: normalisation after each conv, ``none`` (paper), ``batch`` or ``group`` (see ``norm2d``).
     """
 
     def __init__(
@@ -64,6 +65,7 @@ class ImageEncoder(nn.Module):
         stage_kinds: Sequence[str] = ("res", "res", "plain", "res", "res"),
         block_convs: int | Sequence[int] = 2,
         feature_dim: int | None = 1024,
+        norm: str = "none",
     ) -> None:
         super().__init__()
         stage_channels = per_stage(stage_channels, NUM_STAGES, "stage_channels")
@@ -81,6 +83,7 @@ class ImageEncoder(nn.Module):
         for i in range(1 + stem_convs):
             stem.append(conv2d(3 if i == 0 else stem_channels, stem_channels, stem_kernel if i == 0 else 3,
                                stride=stem_stride if i == 0 else 1))
+            stem.append(norm2d(norm, stem_channels))
             if not linear_stem_and_plain:
                 stem.append(activation())
         if stem_stride == 1:
@@ -91,11 +94,11 @@ class ImageEncoder(nn.Module):
         channels = stem_channels
         for out, kind, n in zip(stage_channels, stage_kinds, convs):
             if kind == "res":
-                block: nn.Module = ResBlock2d(channels, out, n)
+                block: nn.Module = ResBlock2d(channels, out, n, norm=norm)
             elif kind == "plain":
-                block = PlainBlock2d(channels, out, n, linear=linear_stem_and_plain)
+                block = PlainBlock2d(channels, out, n, linear=linear_stem_and_plain, norm=norm)
             elif kind == "conv":
-                block = nn.Sequential(conv2d(channels, out, 3), activation())
+                block = nn.Sequential(conv2d(channels, out, 3), norm2d(norm, out), activation())
             else:
                 if out != channels:
                     raise ValueError(f"a 'none' stage keeps its channels: got {channels} -> {out}")

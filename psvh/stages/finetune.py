@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 
-from psvh.stages.losses import occupancy_bce, pose_l1
+from psvh.stages.losses import angle_bin_ce, occupancy_bce, pose_l1
 from psvh.stages.module import HullSource, ReconstructionModule
 from psvh.stages.optim import adam_per_net
 
@@ -19,8 +19,10 @@ class FinetuneStage(ReconstructionModule):
 
     def __init__(self, *args, lr: Mapping[str, float], milestones: Mapping[str, Sequence[int]] | None = None,
                  gamma: float = 0.1, train_hull: HullSource = "predicted", aux_weight: float = 0.1,
-                 pose_weight: float = 0.1, pose_weights: Sequence[float] = (1.0, 0.01, 0.2), **kwargs):
+                 pose_weight: float = 0.1, pose_weights: Sequence[float] = (1.0, 0.01, 0.2),
+                 angle_ce_weight: float = 0.1, **kwargs):
         super().__init__(*args, **kwargs)
+        self.angle_ce_weight = angle_ce_weight
         self.lr, self.milestones, self.gamma, self.train_hull = dict(lr), dict(milestones or {}), gamma, train_hull
         self.aux_weight, self.pose_weight, self.pose_weights = aux_weight, pose_weight, tuple(pose_weights)
 
@@ -32,6 +34,10 @@ class FinetuneStage(ReconstructionModule):
         losses.update(pose_l1(out["pose"], batch["pose"], *self.pose_weights))
         losses["loss"] = (losses["refined"] + self.aux_weight * (losses["voxel"] + losses["silhouette"])
                           + self.pose_weight * losses["pose"])
+        ce = angle_bin_ce(out.get("angle_logits"), batch["pose"])
+        if ce is not None:
+            losses["angle_bins"] = ce
+            losses["loss"] = losses["loss"] + self.pose_weight * self.angle_ce_weight * ce
         self.check_finite(losses)
         self.log_losses(losses)
         return losses["loss"]

@@ -24,3 +24,13 @@ def pose_l1(pred: Tensor, target: Tensor, alpha: float, beta: float, gamma: floa
     depth = (pred[:, 5] - target[:, 5]).abs().mean()
     return {"pose": alpha * angle + beta * uv + gamma * depth, "pose_angle": angle, "pose_uv": uv,
             "pose_depth": depth}
+
+
+def angle_bin_ce(logits: Tensor | None, target: Tensor) -> Tensor | None:
+    """Cross-entropy of P-Net's angle bins (B, 3, K) against the bins of the GT angles (B, 6 pose; turns),
+    or None for a P-Net without bins."""
+    if logits is None:
+        return None
+    K = logits.shape[-1]
+    bins = torch.remainder(torch.floor(target[:, :3].float() * K), K).long()
+    return F.cross_entropy(logits.float().reshape(-1, K), bins.reshape(-1))

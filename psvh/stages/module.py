@@ -80,8 +80,10 @@ class ReconstructionModule(L.LightningModule):
     def predict_all(self, batch: dict, hull_source: HullSource, refine: bool = True) -> dict[str, Tensor]:
         """Run the sub-nets on ``batch["image"]``: logits of V, S, V⁺ (if ``refine``), the pose, and H."""
         image = batch["image"]
-        out = {"coarse_logits": self.vnet(image), "silhouette_logits": self.snet(image),
-               "pose": self.pnet(image, batch.get("category"))}
+        pose, angle_logits = self.pnet.forward_with_logits(image, batch.get("category"))
+        out = {"coarse_logits": self.vnet(image), "silhouette_logits": self.snet(image), "pose": pose}
+        if angle_logits is not None:
+            out["angle_logits"] = angle_logits
         if refine:
             out.update(self.refine(batch, out, hull_source))
         return out
@@ -144,6 +146,13 @@ class ReconstructionModule(L.LightningModule):
                 "iou_before": before, "iou_after": after, "rotation_error_deg": rotation_geodesic_deg(R, R_gt),
                 "silhouette_iou": sil_iou.float()}
         self.per_sample.append({k: v.detach().cpu() for k, v in rows.items()})
+
+    def on_test_epoch_end(self) -> None:
+        """Under DDP each rank saw a shard: gather the per-sample rows (the metrics sync themselves)."""
+        if self.trainer.world_size > 1 and self.per_sample:
+            local = {k: torch.cat([r[k] for r in self.per_sample]).to(self.device) for k in self.per_sample[0]}
+            gathered = self.all_gather(local)  # (world, N) each; the distributed sampler pads shards equally
+            self.per_sample = [{k: v.reshape(-1).cpu() for k, v in gathered.items()}]
 
     def _summary(self, prefix: str = "") -> dict[str, float]:
         t = self.thresholds.index(0.4) if 0.4 in self.thresholds else 0
