@@ -118,7 +118,29 @@ def test_untrained_pnet_outputs_near_pose_mean(preset: str) -> None:
     with torch.inference_mode():
         pose = net(images(2))
     err = (pose - net.pose_mean).abs() / net.pose_scale
-    assert err.max() < 0.5, err
+    angles = slice(3, 6) if net.angle_head == "bins" else slice(0, 6)  # untrained bins: any angle
+    assert err[:, angles].max() < 0.5, err
+    assert ((pose[:, :3] >= 0) & (pose[:, :3] < 1)).all() or net.angle_head == "direct"
+
+
+def test_pnet_angle_bins_decode_to_the_bin_centre_plus_residual() -> None:
+    from psvh.nets import PNet
+
+    net = PNet(encoder=dict(stem_channels=16, stem_stride=2, stem_convs=0, linear_stem_and_plain=False,
+                            stage_channels=[16, 16, 16, 16, 16], stage_kinds=["none", "res", "res", "res", "res"],
+                            block_convs=1), feature_dim=32, angle_hidden=16, angle_head="bins", angle_bins=8)
+    K = 8
+    with torch.no_grad():  # make the head output a fixed, peaked set of logits: bin 3, 0 and 7, no residual
+        net.angle_out.linear.weight.zero_()
+        bias = torch.zeros(3 * K + 3)
+        for i, b in enumerate((3, 0, 7)):
+            bias[i * K + b] = 50.0
+        net.angle_out.linear.bias = torch.nn.Parameter(bias)
+        pose, logits = net.forward_with_logits(images(1))
+    assert logits.shape == (1, 3, K)
+    assert torch.allclose(pose[0, :3], torch.tensor([3.5, 0.5, 7.5]) / K, atol=1e-5)
+    with pytest.raises(ValueError, match="angle_head must be"):
+        PNet(angle_head="nope")
 
 
 def test_bf16_autocast_forward_backward_cpu_preset() -> None:
