@@ -345,12 +345,21 @@ def output_root() -> Path:
 
 
 def default_checkpoint(root: Path | None = None) -> Path | None:
-    """Newest ``final.ckpt`` of a finetune stage under ``root/stages``, else of a refine stage, else None."""
+    """Newest ``final.ckpt`` of a finetune stage under ``root/stages`` (the full model's, as ``make run``
+    trains it, before any ablation's), else of a refine stage, else None."""
     stages = (root or output_root()) / "stages"
+
+    def is_full(ckpt: Path) -> bool:  # the stage folder's config.yaml names its ablation
+        try:
+            return "\n  name: full\n" in (ckpt.parent / "config.yaml").read_text()
+        except OSError:
+            return False
+
     for stage in ("finetune", "refine"):
         found = [p for p in stages.glob(f"{stage}-*/final.ckpt") if p.is_file()]
         if found:
-            return max(found, key=lambda p: p.stat().st_mtime)
+            full = [p for p in found if is_full(p)]
+            return max(full or found, key=lambda p: p.stat().st_mtime)
     return None
 
 

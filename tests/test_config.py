@@ -206,3 +206,16 @@ def test_missing_stage_exits_2_with_a_hint(tmp_path):
     out = proc.stdout + proc.stderr
     assert "no stage chosen" in out and "+stage=finetune" in out
     assert not (tmp_path / "stages").exists()  # nothing was trained
+
+
+@pytest.mark.parametrize("launcher,target", [("local_parallel", "JoblibLauncher"), ("slurm", "SlurmLauncher"),
+                                             ("slurm_local", "LocalLauncher")])
+def test_sweep_launchers_compose(launcher, target):
+    from hydra import compose, initialize_config_dir
+
+    import psvh.run  # noqa: F401  (registers the config resolvers)
+
+    conf = Path(__file__).resolve().parents[1] / "conf"
+    with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
+        cfg = compose("config", overrides=["+stage=finetune", f"hydra/launcher={launcher}"], return_hydra_config=True)
+    assert cfg.hydra.launcher._target_.endswith(target)
