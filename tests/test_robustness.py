@@ -34,8 +34,8 @@ def psvh_run(*args: str, output_root: Path, timeout: float = 300, **popen) -> su
 @pytest.fixture(scope="module")
 def clean_tree(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("tree") / "r2n2"
-    generate_dataset(root, models_per_category=4, seed=0, workers=1, categories=["car", "chair"], progress=False,
-                     views=4)
+    generate_dataset(root, models_per_category=8, seed=0, workers=1, categories=["car", "chair"], progress=False,
+                     views=3)
     return root
 
 
@@ -43,8 +43,10 @@ def corrupt_copy(clean: Path, dest: Path) -> tuple[Path, list[str]]:
     """A copy of ``clean`` with one broken file of each kind; returns the root and the bad paths."""
     root = dest / "bad"
     shutil.copytree(clean, root)
-    renders = sorted((root / "ShapeNetRendering").glob("*/*/rendering"))
-    voxels = sorted((root / "ShapeNetVox32").glob("*/*/model.binvox"))
+    # bad files in 7 different train models (ids sorted per category: the first 5 of 8 are train)
+    renders = [sorted((root / "ShapeNetRendering").glob("*/*/rendering"))[i] for i in (0, 1, 2, 3, 8, 9, 10)]
+    voxels = [r.parents[3] / "ShapeNetVox32" / r.parent.parent.name / r.parent.name / "model.binvox"
+              for r in renders]
     bad = []
     png = renders[0] / "00.png"  # truncated PNG
     png.write_bytes(png.read_bytes()[:200])
@@ -84,7 +86,7 @@ def test_skip_leaves_bad_models_out_and_counts_them(clean_tree, tmp_path):
     dm = R2N2DataModule(str(root), ["car", "chair"], background_prob=0.0, on_bad_file="skip")
     dm.setup()
     kept = sum(len(ds.index) for ds in dm.datasets.values())
-    assert kept == 8 - len(bad)
+    assert kept == 16 - len(bad)
     assert dm.skipped_count == len(bad)
     assert dm.protocol()["skipped_bad_files"] == len(bad)
     item = dm.datasets["train"][0]
@@ -138,7 +140,7 @@ def test_sigkill_mid_stage_resumes_from_last_checkpoint(tmp_path):
 
 
 def test_same_seed_gives_identical_metrics(tmp_path):
-    args = ["+stage=finetune", *SMOKE]
+    args = ["+stage=refine", *SMOKE]
     first = psvh_run(*args, "hydra.run.dir=" + str(tmp_path / "run1"), output_root=tmp_path)
     assert first.returncode == 0, first.stderr[-2000:]
     shutil.rmtree(tmp_path / "stages")  # retrain everything, same paths, same seed
@@ -146,7 +148,7 @@ def test_same_seed_gives_identical_metrics(tmp_path):
     assert second.returncode == 0, second.stderr[-2000:]
     a = (tmp_path / "run1" / "metrics.json").read_text()
     b = (tmp_path / "run2" / "metrics.json").read_text()
-    assert json.loads(a)["test"]["iou_after"]["0.4"]["mean"] is not None
+    assert json.loads(a)["test"]["iou_after"]["0.4"]["mean"] is not None  # coarse and refine both retrained
     assert a == b
 
 

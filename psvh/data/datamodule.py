@@ -142,8 +142,6 @@ class R2N2DataModule(L.LightningDataModule):
         if self.datasets:
             return
         records, problems = scan_tree(self.root, self.synsets)
-        if problems and self.on_bad_file == "error":
-            raise BadDataError(problems)
         self.split = self._load_split(records)
         category_of = {s: i for i, s in enumerate(self.synsets)}
         backgrounds = load_backgrounds(self.backgrounds_dir) if (
@@ -158,15 +156,27 @@ class R2N2DataModule(L.LightningDataModule):
             key = (str(self.root.resolve()), tuple((r.synset, r.model) for r in chosen), self.views,
                    self.on_bad_file)
             if key not in _INDEX_CACHE:
-                _INDEX_CACHE[key] = build_index(chosen, category_of, self.views, self.on_bad_file)
+                # always collect every bad file first, so that one message lists them all
+                _INDEX_CACHE[key] = build_index(chosen, category_of, self.views, "skip")
             index, bad = _INDEX_CACHE[key]
             self.problems += bad
+            if index is None:
+                continue
             train = name == "train"
             use_bg = self.background_prob if train else float(self.test_background == "images")
             self.datasets[name] = R2N2Views(
                 index, self.image_size, crop_shift=self.crop_shift if train else 0, background_prob=use_bg,
                 backgrounds=backgrounds, seed=self.seed + (0 if train else 1000 + SPLITS.index(name)),
                 deterministic=not train)
+        if self.problems and self.on_bad_file == "error":
+            self.datasets = {}
+            raise BadDataError(self.problems)
+        missing = [n for n in (("test",) if self.test_split == "all" else SPLITS) if n not in self.datasets]
+        if missing:
+            raise R2N2Error(f"{self.root}: no usable models left in split(s) {missing} after leaving out "
+                            f"{self.skipped_count} bad file(s)")
+        if self.problems:
+            log.warning("data.on_bad_file=skip: %d bad file(s) left out (listed above)", self.skipped_count)
         for name, ds in self.datasets.items():
             log.info("%s: %d models × %d views", name, len(ds.index), ds.index.views)
 

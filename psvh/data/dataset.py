@@ -67,9 +67,10 @@ class ModelIndex:
 
 
 def build_index(records: list[ModelRecord], category_of: dict[str, int], views: int | None = None,
-                on_bad_file: str = "error", workers: int = 2) -> tuple[ModelIndex, list[Problem]]:
+                on_bad_file: str = "error", workers: int = 2) -> tuple[ModelIndex | None, list[Problem]]:
     """Read every model once. Bad models raise :class:`BadDataError` (``on_bad_file="error"``) listing
-    every bad path, or are left out and returned as problems (``"skip"``)."""
+    every bad path, or are left out and returned as problems (``"skip"``; the index is None when no model
+    is usable)."""
     if on_bad_file not in ("error", "skip"):
         raise ValueError(f"data.on_bad_file must be 'error' or 'skip', got {on_bad_file!r}")
 
@@ -95,7 +96,7 @@ def build_index(records: list[ModelRecord], category_of: dict[str, int], views: 
         log.warning("data.on_bad_file=skip: left out %d bad file(s): %s", len(problems),
                     "; ".join(f"{p.path} ({p.error})" for p in problems))
     if not keep:
-        raise R2N2Error(f"{records[0].rendering_dir.parents[1] if records else 'dataset'}: no usable models")
+        return None, problems
     n_views = views or min(d[2].shape[0] for d, _ in keep)
     index = ModelIndex(
         rgba=np.stack([d[2][:n_views] for d, _ in keep]),

@@ -32,5 +32,6 @@ def angle_bin_ce(logits: Tensor | None, target: Tensor) -> Tensor | None:
     if logits is None:
         return None
     K = logits.shape[-1]
-    bins = torch.remainder(torch.floor(target[:, :3].float() * K), K).long()
+    # a non-finite target is reported by the stage's finite check on the pose term; keep this one defined
+    bins = torch.remainder(torch.floor(target[:, :3].float().nan_to_num(0.0, 0.0, 0.0) * K), K).long()
     return F.cross_entropy(logits.float().reshape(-1, K), bins.reshape(-1))

@@ -59,8 +59,8 @@ def test_layout_matches_r2n2(clean):
         assert vox.occupancy.shape == (32, 32, 32) and vox.occupancy.any()
         assert vox.scale == pytest.approx(-2 * vox.translate.min(), rel=1e-5)   # centred: m = -s/2 (6 digits)
         ext = -2 * vox.translate
-        assert np.linalg.norm(ext) == pytest.approx(1.0, rel=1e-6)            # bbox diagonal 1
-        assert vox.scale == pytest.approx(ext.max(), rel=1e-6)
+        assert np.linalg.norm(ext) == pytest.approx(1.0, rel=1e-5)            # bbox diagonal 1
+        assert vox.scale == pytest.approx(ext.max(), rel=1e-5)  # header floats: 6 digits
     assert not (clean / TMP_DIR).exists()
     info = json.loads((clean / "dataset.json").read_text())
     assert info["seed"] == 3 and info["models_per_category"] == 1 and info["views"] == VIEWS
