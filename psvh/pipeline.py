@@ -161,7 +161,7 @@ def load_weights(module: L.LightningModule, path: Path, cfg: DictConfig) -> None
     if have_preset is not None and have_preset != want_preset:
         raise ConfigError(f"{path} was trained with model={have_preset}, but this run asks for model={want_preset}; "
                           f"add model={have_preset} or evaluate a {want_preset} checkpoint")
-    if module.rnet_channels > 0 and have_inputs is not None and have_inputs != want_inputs and \
+    if have_inputs is not None and have_inputs != want_inputs and \
             ckpt.get("psvh", {}).get("stage") in ("refine", "finetune"):
         raise ConfigError(f"{path} has an R-Net with {have_inputs} input maps (ablation="
                           f"{saved['ablation']['name']}), but ablation={cfg.ablation.name} needs {want_inputs}; "

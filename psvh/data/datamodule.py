@@ -11,7 +11,6 @@ import logging
 from pathlib import Path
 
 import lightning as L
-import numpy as np
 from torch.utils.data import DataLoader
 
 from psvh.data.backgrounds import load_backgrounds
@@ -208,6 +207,3 @@ class R2N2DataModule(L.LightningDataModule):
                 "test_background": self.test_background, "image_size": self.image_size,
                 "skipped_bad_files": self.skipped_count}
 
-
-def category_counts(index: ModelIndex, names: list[str]) -> dict[str, int]:
-    return {n: int(np.sum(index.category == i)) for i, n in enumerate(names)}
