@@ -14,8 +14,8 @@ import lightning as L
 import torch
 from torch import Tensor, nn
 
-from psvh.evaluation.metrics import PoseError, SilhouetteIoU, VoxelIoU, per_sample_voxel_iou
-from psvh.geometry import pose_to_rt
+from psvh.evaluation.metrics import PoseError, SilhouetteIoU, VoxelIoU, per_sample_iou, per_sample_voxel_iou
+from psvh.geometry import pose_to_rt, rotation_geodesic_deg
 from psvh.hull import VisualHull
 
 HullSource = Literal["gt", "predicted", "none"]
@@ -137,11 +137,7 @@ class ReconstructionModule(L.LightningModule):
                  if "refined_logits" in out else before)
         R, _ = pose_to_rt(out["pose"].float(), batch["K"])
         R_gt, _ = pose_to_rt(batch["pose"], batch["K"])
-        from psvh.geometry import rotation_geodesic_deg
-
-        sil = (torch.sigmoid(out["silhouette_logits"].float()) >= 0.5)
-        gt = batch["silhouette"] >= 0.5
-        sil_iou = (sil & gt).flatten(1).sum(1) / (sil | gt).flatten(1).sum(1).clamp(min=1)
+        sil_iou = per_sample_iou(torch.sigmoid(out["silhouette_logits"].float()), batch["silhouette"], [0.5])[:, 0]
         rows = {"model_index": batch["model_index"], "view": batch["view"], "category": batch["category"],
                 "iou_before": before, "iou_after": after, "rotation_error_deg": rotation_geodesic_deg(R, R_gt),
                 "silhouette_iou": sil_iou.float()}
