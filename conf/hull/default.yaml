@@ -2,5 +2,5 @@
 _target_: psvh.hull.VisualHull
 resolution: 32
 sampling: bilinear       # bilinear | nearest (nearest = the authors' demo code)
-samples_per_voxel: 1     # 1 | 8 (max over sub-voxel points: keeps thin parts)
+samples_per_voxel: 1     # 1 | 8 | 27 (max over sub-voxel points: keeps thin parts)
 pose_grad: autograd      # autograd | paper (spatial-gradient kernels, paper §PSVH layer)

@@ -9,7 +9,7 @@ coarse:
     lr: {vnet: 1.0e-3, snet: 1.0e-3, pnet: 1.0e-3}
     milestones: {vnet: [1100], snet: [1100], pnet: [1100]}
     gamma: 0.1
-    pose_weights: [1.0, 0.01, 1.0]     # alpha (angles, turns), beta (t_u, t_v, px), gamma (t_Z, grid units)
+    pose_weights: [1.0, 0.01, 4.0]     # alpha (angles, turns), beta (t_u, t_v, px), gamma (t_Z, grid units)
     angle_ce_weight: 1.0               # cross-entropy on P-Net's angle bins (model.pnet.angle_head=bins)
 refine:
   max_steps: 600

@@ -2,8 +2,14 @@
 
 Reports models and views per category, every unreadable or missing file with its path, and per model the
 *GT hull recall*: the fraction of GT voxels with H ≥ 0.5 when H is built by :func:`psvh.hull.visual_hull`
-(bilinear, one sample per voxel) from each view's GT silhouette (alpha > 127) and GT pose, averaged over
-views. Low recall means the cameras, voxels or masks of a model disagree. Exit status 0 when everything
+(bilinear) from each view's GT silhouette (alpha > 127) and GT pose, averaged over views, twice:
+
+* ``hull_recall`` (column "centre"): one sample per voxel centre, the hull the PSVH layer gives R-Net;
+* ``hull_recall_voxel`` (column "voxel"): 27 samples per voxel (3×3×3 lattice), i.e. does the voxel's cube
+  project into the mask. This is the consistency test for surface-inclusive voxels such as ShapeNetVox32's,
+  where a voxel is occupied when the solid touches it, so a 1-voxel wing's voxel centre may lie beside it.
+
+Low recall means the cameras, voxels or masks of a model disagree. Exit status 0 when everything
 is readable, 1 otherwise.
 """
 
@@ -57,20 +63,24 @@ def check_model(record: ModelRecord, image_size: int = IMAGE_SIZE) -> tuple[dict
             problems.append(Problem(str(record.rendering_dir / name), str(exc).split(": ", 1)[-1]))
     if problems:
         return None, problems
-    recall = gt_hull_recall(voxels, meta[: len(images)], np.stack(images))
+    rgba = np.stack(images)
+    recall = gt_hull_recall(voxels, meta[: len(images)], rgba)
+    recall_voxel = gt_hull_recall(voxels, meta[: len(images)], rgba, samples_per_voxel=27)
     return {"synset": record.synset, "model": record.model, "views": len(images),
-            "voxels": int(voxels.occupancy.sum()), "hull_recall": round(recall, 4)}, []
+            "voxels": int(voxels.occupancy.sum()), "hull_recall": round(recall, 4),
+            "hull_recall_voxel": round(recall_voxel, 4)}, []
 
 
-def gt_hull_recall(voxels, meta: np.ndarray, rgba: np.ndarray) -> float:
-    """Mean over views of the fraction of GT voxels inside the GT hull (H ≥ 0.5)."""
+def gt_hull_recall(voxels, meta: np.ndarray, rgba: np.ndarray, samples_per_voxel: int = 1) -> float:
+    """Mean over views of the fraction of GT voxels inside the GT hull (H ≥ 0.5), with 1 (centre) or 27
+    (voxel cube) samples per voxel."""
     V, size = rgba.shape[0], rgba.shape[1]
     silhouettes = torch.from_numpy(rgba[..., 3] > 127).to(torch.float32)[:, None]
     K = r2n2_intrinsics(size).expand(V, 3, 3)
     m = torch.from_numpy(meta).to(torch.float32)
     pose = r2n2_pose(m[:, 0], m[:, 1], m[:, 3], torch.full((V,), voxels.scale), voxels.center_offset, K,
                      in_plane_deg=m[:, 2])
-    hull = visual_hull(silhouettes, pose, K)[:, 0]
+    hull = visual_hull(silhouettes, pose, K, samples_per_voxel=samples_per_voxel)[:, 0]
     occupied = torch.from_numpy(voxels.occupancy)
     if not occupied.any():
         return 0.0
@@ -86,14 +96,17 @@ def diagnose(root: str | Path, progress: bool = True) -> dict:
         problems += bad
         if report is not None:
             models.append(report)
-    categories: dict[str, dict] = defaultdict(lambda: {"models": 0, "views": 0, "recalls": []})
+    categories: dict[str, dict] = defaultdict(lambda: {"models": 0, "views": 0, "recalls": [], "voxel": []})
     for m in models:
         c = categories[m["synset"]]
         c["models"] += 1
         c["views"] += m["views"]
         c["recalls"].append(m["hull_recall"])
+        c["voxel"].append(m["hull_recall_voxel"])
     summary = {s: {"models": c["models"], "views": c["views"],
-                   "mean_hull_recall": round(float(np.mean(c["recalls"])), 4)} for s, c in categories.items()}
+                   "mean_hull_recall": round(float(np.mean(c["recalls"])), 4),
+                   "mean_hull_recall_voxel": round(float(np.mean(c["voxel"])), 4)}
+               for s, c in categories.items()}
     return {"root": str(root), "models": models, "categories": summary,
             "problems": [{"path": p.path, "error": p.error} for p in problems]}
 
@@ -110,10 +123,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     from psvh.data.r2n2 import SYNSETS
-    print(f"{'category':<12}{'synset':<10}{'models':>8}{'views':>8}{'hull recall':>13}")
+    print(f"{'':<38}{'GT hull recall':>16}")
+    print(f"{'category':<12}{'synset':<10}{'models':>8}{'views':>8}{'centre':>8}{'voxel':>8}")
     for synset, c in sorted(report["categories"].items()):
         print(f"{SYNSETS.get(synset, '?'):<12}{synset:<10}{c['models']:>8}{c['views']:>8}"
-              f"{c['mean_hull_recall']:>13.3f}")
+              f"{c['mean_hull_recall']:>8.3f}{c['mean_hull_recall_voxel']:>8.3f}")
     total_models = sum(c["models"] for c in report["categories"].values())
     total_views = sum(c["views"] for c in report["categories"].values())
     print(f"{'total':<22}{total_models:>8}{total_views:>8}")

@@ -8,8 +8,9 @@
   nothing outside the viewing frustum is inside the hull. Values stay finite for any pose.
 * ``sampling="bilinear"`` is differentiable in S and in the pose; ``"nearest"`` reproduces the authors'
   TensorFlow demo (then pose gradients come only from ``pose_grad="paper"``).
-* ``samples_per_voxel=8`` takes the max over the 8 points at ±1/4 voxel on each axis: a conservative hull
-  that keeps parts thinner than a voxel (legs, wings) whose centre projects just outside the mask.
+* ``samples_per_voxel=8`` takes the max over the 8 points at ±1/4 voxel on each axis, ``27`` over the
+  3×3×3 lattice at 0, ±1/3 voxel: a conservative hull that keeps parts thinner than a voxel (legs, wings)
+  whose centre projects just outside the mask, as surface-inclusive voxels (ShapeNetVox32) have them.
 * ``pose_grad="paper"`` replaces autograd's pose gradient by the paper's: dl/dp = Σ_q dl/dH(q) · ∇_q H(q) ·
   ∂q/∂p, with ∇_q H from three fixed central-difference 3-D convolution kernels. ``"autograd"`` differentiates
   the bilinear sampling exactly.
@@ -33,12 +34,14 @@ def _subvoxel_offsets(samples_per_voxel: int, resolution: int, dtype, device) ->
     """(P, 3) offsets in grid units around a voxel centre."""
     if samples_per_voxel == 1:
         return torch.zeros(1, 3, dtype=dtype, device=device)
-    if samples_per_voxel == 8:
-        q = 0.25 / resolution
-        corners = torch.tensor([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)],
+    if samples_per_voxel in (8, 27):
+        # 8: the corners of the half-size cube (±1/4 voxel); 27: the 3×3×3 lattice at 0, ±1/3 voxel, which
+        # contains the centre, so its hull is never smaller than the 1-sample hull
+        steps, q = ((-1, 1), 0.25) if samples_per_voxel == 8 else ((-1, 0, 1), 1.0 / 3.0)
+        lattice = torch.tensor([[sx, sy, sz] for sx in steps for sy in steps for sz in steps],
                                dtype=dtype, device=device)
-        return corners * q
-    raise ValueError(f"samples_per_voxel must be 1 or 8, got {samples_per_voxel}")
+        return lattice * (q / resolution)
+    raise ValueError(f"samples_per_voxel must be 1, 8 or 27, got {samples_per_voxel}")
 
 
 def sample_silhouette(silhouette: Tensor, points_cam: Tensor, K: Tensor, sampling: Sampling = "bilinear",
@@ -109,7 +112,7 @@ def visual_hull(silhouette: Tensor, pose: Tensor, K: Tensor, resolution: int = 3
         K: (B, 3, 3) intrinsics of the image S is defined on (pixels).
         resolution: D, voxels per axis.
         sampling: ``"bilinear"`` or ``"nearest"`` lookup of S.
-        samples_per_voxel: 1 (voxel centre) or 8 (max over sub-voxel points).
+        samples_per_voxel: 1 (voxel centre), 8 or 27 (max over sub-voxel points).
         pose_grad: ``"autograd"`` or ``"paper"`` (spatial-gradient kernels).
 
     Returns:

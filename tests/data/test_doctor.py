@@ -98,6 +98,32 @@ def test_real_tree_is_healthy(real_report):
     assert all(0.6 < r <= 1.0 for r in recall.values())
     voxels = {CATEGORIES[m["synset"]]: m["voxels"] for m in report["models"]}
     assert voxels["chair"] == 1755 and voxels["airplane"] == 771
+    # the voxel-cube test never counts fewer voxels than the centre test, and wings/legs are inside it
+    voxel_recall = {CATEGORIES[m["synset"]]: m["hull_recall_voxel"] for m in report["models"]}
+    assert all(voxel_recall[c] >= recall[c] for c in recall)
+    assert voxel_recall["airplane"] >= 0.95 and voxel_recall["chair"] >= 0.99
+    assert {c["mean_hull_recall_voxel"] for c in report["categories"].values()} <= set(voxel_recall.values())
+
+
+@pytest.mark.parametrize("what, perturb", [
+    ("azimuth +10°", lambda m: m[:, 0].__iadd__(10.0)),
+    ("elevation +12°", lambda m: m[:, 1].__iadd__(12.0)),
+    ("distance ×0.87", lambda m: m[:, 3].__imul__(0.87)),
+])
+def test_voxel_recall_still_catches_a_wrong_camera(real_r2n2_root, what, perturb):
+    """The conservative 27-sample test must not hide disagreeing cameras: on the real airplane (thin wings)
+    a camera a few degrees or 13 % off drops it from 0.99 to ≤ 0.93."""
+    from psvh.data.doctor import gt_hull_recall, load_model_views
+    from psvh.data.r2n2 import scan_tree
+    records, _ = scan_tree(real_r2n2_root)
+    airplane = next(r for r in records if r.synset == "02691156")
+    voxels, meta, rgba = load_model_views(airplane)
+    good = gt_hull_recall(voxels, meta, rgba, samples_per_voxel=27)
+    bad_meta = meta.copy()
+    perturb(bad_meta)
+    bad = gt_hull_recall(voxels, bad_meta, rgba, samples_per_voxel=27)
+    assert good >= 0.98
+    assert bad < good - 0.05, (what, good, bad)
 
 
 def test_main_prints_summary(real_r2n2_root, capsys):
@@ -105,6 +131,7 @@ def test_main_prints_summary(real_r2n2_root, capsys):
     out = capsys.readouterr().out
     assert "total" in out and " 7 " in out and "168" in out
     assert "0 problem(s)" in out
+    assert "centre" in out and "voxel" in out
     chair_line = next(line for line in out.splitlines() if line.startswith("chair"))
     assert "03001627" in chair_line
 

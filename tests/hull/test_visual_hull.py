@@ -253,17 +253,18 @@ def test_nearest_and_bilinear_agree_away_from_edges():
 
 # ------------------------------------------------------------------------------------------ sub-voxel samples
 @pytest.mark.parametrize("sampling", ["bilinear", "nearest"])
-def test_eight_samples_are_max_over_shifted_grids(sampling):
-    """H8 = max over the 8 unit grids shifted by ±1/4 voxel: q + o ↦ R q + (t + R o)."""
+@pytest.mark.parametrize("samples, steps, fraction", [(8, (-1, 1), 0.25), (27, (-1, 0, 1), 1 / 3)])
+def test_sub_voxel_samples_are_max_over_shifted_grids(sampling, samples, steps, fraction):
+    """H8 (H27) = max over the unit grids shifted by ±1/4 voxel (0, ±1/3 voxel): q + o ↦ R q + (t + R o)."""
     D = 8
     g = torch.Generator().manual_seed(1)
     S = torch.rand(1, 1, 32, 32, generator=g, dtype=D64)
     K = _K(32)
-    H8 = visual_hull(S, POSE, K, resolution=D, sampling=sampling, samples_per_voxel=8)
+    H8 = visual_hull(S, POSE, K, resolution=D, sampling=sampling, samples_per_voxel=samples)
     R, t = pose_to_rt(POSE, K)
     shifted = []
-    for o in [(sx, sy, sz) for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]:
-        offset = torch.tensor(o, dtype=D64) * 0.25 / D
+    for o in [(sx, sy, sz) for sx in steps for sy in steps for sz in steps]:
+        offset = torch.tensor(o, dtype=D64) * fraction / D
         pose_o = rt_to_pose(R, t + (R @ offset[:, None])[..., 0], K)
         shifted.append(visual_hull(S, pose_o, K, resolution=D, sampling=sampling))
     torch.testing.assert_close(H8, torch.stack(shifted).amax(0))
@@ -281,6 +282,19 @@ def test_eight_samples_contain_one_sample_hull(sampling):
         H8 = visual_hull(S, pose, K, resolution=D, sampling=sampling, samples_per_voxel=8)
         assert (H8 >= H1).all()
         assert (H8 >= 0.5).sum() > (H1 >= 0.5).sum()
+
+
+@pytest.mark.parametrize("sampling", ["bilinear", "nearest"])
+def test_27_samples_contain_one_sample_hull_for_any_silhouette(sampling):
+    """The 3×3×3 lattice holds the voxel centre, so H27 ≥ H1 even where S has sub-voxel detail."""
+    g = torch.Generator().manual_seed(4)
+    S = (torch.rand(2, 1, 64, 64, generator=g, dtype=D64) > 0.7).to(D64)
+    pose = torch.tensor([[0.13, 0.93, 0.52, 2.0, -3.0, 2.0], [0.6, 0.05, 0.45, 0.0, 1.0, 1.8]], dtype=D64)
+    K = _K(64).expand(2, 3, 3)
+    H1 = visual_hull(S, pose, K, resolution=16, sampling=sampling)
+    H27 = visual_hull(S, pose, K, resolution=16, sampling=sampling, samples_per_voxel=27)
+    assert (H27 >= H1).all()
+    assert (H27 > H1).any()
 
 
 def test_eight_samples_keep_thin_parts():
@@ -329,7 +343,7 @@ def test_module_matches_function_and_dtype_follows_pose():
     ({"K": torch.zeros(3, 3)}, r"K must be \(1, 3, 3\), got \(3, 3\)"),
     ({"sampling": "bicubic"}, r"sampling must be 'bilinear' or 'nearest', got 'bicubic'"),
     ({"pose_grad": "numeric"}, r"pose_grad must be 'autograd' or 'paper', got 'numeric'"),
-    ({"samples_per_voxel": 4}, r"samples_per_voxel must be 1 or 8, got 4"),
+    ({"samples_per_voxel": 4}, r"samples_per_voxel must be 1, 8 or 27, got 4"),
 ])
 def test_bad_inputs_raise(kwargs, match):
     args = {"silhouette": torch.zeros(1, 1, 32, 32), "pose": POSE.float(), "K": _K(32).float(),
@@ -339,5 +353,5 @@ def test_bad_inputs_raise(kwargs, match):
 
 
 def test_module_validates_options_early():
-    with pytest.raises(ValueError, match="samples_per_voxel must be 1 or 8, got 3"):
+    with pytest.raises(ValueError, match="samples_per_voxel must be 1, 8 or 27, got 3"):
         VisualHull(samples_per_voxel=3)
