@@ -24,7 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from psvh.geometry import camera_to_pixel, pose_to_rt, unit_grid_centers, world_to_camera
+from psvh.geometry import pose_to_rt, unit_grid_centers, world_to_camera
 
 Sampling = Literal["bilinear", "nearest"]
 PoseGrad = Literal["autograd", "paper"]
@@ -44,22 +44,76 @@ def _subvoxel_offsets(samples_per_voxel: int, resolution: int, dtype, device) ->
     raise ValueError(f"samples_per_voxel must be 1, 8 or 27, got {samples_per_voxel}")
 
 
+class _SampleHomogeneous(torch.autograd.Function):
+    """S at grid_sample coordinates given homogeneously, g = h_xy / h_z, with a hand-written backward.
+
+    Autograd's chain through the division, clamp and mask costs ~8 passes over (B, N, ·) tensors and made
+    the layer 3× slower than its ``grid_sample``; here the backward is one ``grid_sampler_2d_backward`` and
+    the closed form dl/dh_xy = dl/dg / h_z, dl/dh_z = −(dl/dg · g) / h_z.
+    """
+
+    @staticmethod
+    def forward(ctx, silhouette, h_xy, h_z, mode: int, eps: float):
+        in_front = h_z > eps
+        inv_depth = h_z.clamp(min=eps).reciprocal()
+        grid = (h_xy * inv_depth).clamp_(-4.0, 4.0)
+        # park points at or behind the camera far outside the image, so they read exactly 0 without NaN/inf
+        grid.masked_fill_(~in_front, 8.0)
+        values = torch.grid_sampler_2d(silhouette, grid[:, None], mode, 0, False)  # zeros padding
+        ctx.save_for_backward(silhouette, grid, inv_depth)
+        ctx.mode = mode
+        return values[:, 0, 0]
+
+    @staticmethod
+    def backward(ctx, grad_values):
+        silhouette, grid, inv_depth = ctx.saved_tensors
+        need_s, need_h = ctx.needs_input_grad[0], ctx.needs_input_grad[1] or ctx.needs_input_grad[2]
+        grad_s = grad_xy = grad_z = None
+        if need_s or need_h:
+            grad_s, grad_grid = torch.ops.aten.grid_sampler_2d_backward(
+                grad_values[:, None, None].contiguous(), silhouette, grid[:, None], ctx.mode, 0, False,
+                [need_s, need_h])
+        if need_h:
+            # clamped or parked coordinates (|g| ≥ 4) pass no gradient: the clamp's and the mask's derivative
+            grad_grid = (grad_grid[:, 0] * inv_depth).masked_fill_(grid.abs() >= 4.0, 0.0)
+            grad_xy = grad_grid
+            grad_z = -(grad_grid * grid).sum(-1, keepdim=True)
+        return (grad_s if need_s else None), grad_xy, grad_z, None, None
+
+
+_MODES = {"bilinear": 0, "nearest": 1}
+
+
+def _to_grid_matrix(K: Tensor, height: int, width: int) -> Tensor:
+    """M (B, 3, 3) = (pixel → grid_sample's [-1, 1], align_corners=False: pixel c's centre at c + 0.5) · K,
+    so that for a camera point X, M X = (z·g_x, z·g_y, z). K gets no gradient: it is the fixed camera."""
+    to_grid = torch.tensor([[2.0 / width, 0.0, -1.0], [0.0, 2.0 / height, -1.0], [0.0, 0.0, 1.0]],
+                           dtype=K.dtype, device=K.device)
+    return to_grid @ K.detach()
+
+
 def sample_silhouette(silhouette: Tensor, points_cam: Tensor, K: Tensor, sampling: Sampling = "bilinear",
                       eps: float = 1e-4) -> Tensor:
     """Read ``silhouette`` (B, 1, H, W) at the projections of camera-frame points (B, N, 3) → (B, N).
 
-    Points outside the image or at depth ≤ eps read 0.
+    Points outside the image or at depth ≤ eps read 0. Differentiable in ``silhouette`` and ``points_cam``.
     """
-    B, _, H, W = silhouette.shape
-    uv, depth = camera_to_pixel(points_cam, K, eps=eps)
-    # continuous pixel coords (centre of pixel c at c+0.5) → grid_sample's [-1, 1] with align_corners=False
-    scale = torch.tensor([2.0 / W, 2.0 / H], dtype=uv.dtype, device=uv.device)
-    grid = uv * scale - 1.0
-    in_front = depth > eps
-    # park points behind the camera far outside the image, so they read exactly 0 without NaN/inf
-    grid = torch.where(in_front[..., None], grid.clamp(-4.0, 4.0), torch.full_like(grid, 8.0))
-    values = F.grid_sample(silhouette, grid[:, None], mode=sampling, padding_mode="zeros", align_corners=False)
-    return values[:, 0, 0]
+    h = points_cam @ _to_grid_matrix(K.to(points_cam.dtype), *silhouette.shape[-2:]).transpose(-1, -2)
+    return _SampleHomogeneous.apply(silhouette.contiguous(), h[..., :2], h[..., 2:], _MODES[sampling], eps)
+
+
+def _grid_homogeneous(R: Tensor, t: Tensor, M: Tensor, resolution: int) -> tuple[Tensor, Tensor]:
+    """M (R q + t) for every voxel centre q of the unit grid, built from the grid's separability:
+    h[x, y, z] = a_x + b_y + c_z + d (three broadcast (B, D, 3) rows), instead of a (B, D³, 3) × (3, 3)
+    matmul. Returns h_xy (B, D³, 2), h_z (B, D³, 1), flattened like :func:`unit_grid_centers`."""
+    B, D = R.shape[0], resolution
+    axis = (torch.arange(D, dtype=R.dtype, device=R.device) + 0.5) / D - 0.5  # (D,)
+    G = M @ R  # (B, 3, 3): column i maps grid axis i
+    d = (M @ t[..., None])[..., 0]  # (B, 3)
+    rows = [G[:, None, :, i] * axis[None, :, None] for i in range(3)]  # 3 × (B, D, 3)
+    h = ((rows[0] + d[:, None]).view(B, D, 1, 1, 3) + rows[1].view(B, 1, D, 1, 3)) + rows[2].view(B, 1, 1, D, 3)
+    h = h.reshape(B, D**3, 3)
+    return h[..., :2], h[..., 2:]
 
 
 def spatial_gradient(volume: Tensor, resolution: int) -> Tensor:
@@ -133,13 +187,20 @@ def visual_hull(silhouette: Tensor, pose: Tensor, K: Tensor, resolution: int = 3
     dtype, device = pose.dtype, pose.device
     silhouette = silhouette.to(dtype)
     K = K.to(dtype)
-    centers = unit_grid_centers(resolution, dtype=dtype, device=device)  # (N, 3)
     offsets = _subvoxel_offsets(samples_per_voxel, resolution, dtype, device)  # (P, 3)
     R, t = pose_to_rt(pose, K)
+    if pose_grad == "autograd" and samples_per_voxel == 1:
+        # the common case, ~2× faster: from the grid's separability, without (B, D³, 3) camera points
+        h_xy, h_z = _grid_homogeneous(R, t, _to_grid_matrix(K, *silhouette.shape[-2:]), resolution)
+        values = _SampleHomogeneous.apply(silhouette.contiguous(), h_xy, h_z, _MODES[sampling], 1e-4)
+        return values.reshape(B, 1, resolution, resolution, resolution)
+    centers = unit_grid_centers(resolution, dtype=dtype, device=device)  # (N, 3)
     centers_cam = world_to_camera(centers, R, t)  # (B, N, 3)
     offsets_cam = offsets @ R.transpose(-1, -2)  # (B, P, 3): rotate sub-voxel offsets into the camera
 
     def hull_from_centers(s: Tensor, x_cam: Tensor, k: Tensor, off: Tensor = offsets_cam) -> Tensor:
+        if off.shape[1] == 1:  # the voxel centre only: no offset, no max
+            return sample_silhouette(s, x_cam, k, sampling).reshape(B, 1, resolution, resolution, resolution)
         pts = (x_cam[:, None] + off[:, :, None]).reshape(B, -1, 3)  # (B, P·N, 3)
         values = sample_silhouette(s, pts, k, sampling).reshape(B, off.shape[1], -1).amax(dim=1)
         return values.reshape(B, 1, resolution, resolution, resolution)

@@ -17,6 +17,7 @@ from torch import Tensor, nn
 from psvh.evaluation.metrics import PoseError, SilhouetteIoU, VoxelIoU, per_sample_iou, per_sample_voxel_iou
 from psvh.geometry import pose_to_rt, rotation_geodesic_deg
 from psvh.hull import VisualHull
+from psvh.nets.blocks import channels_last_
 
 HullSource = Literal["gt", "predicted", "none"]
 NETS = ("vnet", "snet", "pnet", "rnet")
@@ -45,15 +46,20 @@ class ReconstructionModule(L.LightningModule):
         categories: category names, in the order of the data's category ids.
         test_hull: hull used at validation/test: ``predicted`` (S-Net + P-Net), ``gt`` or ``none``.
         thresholds: IoU thresholds reported (0.4 is the paper's).
+        channels_last: keep conv weights channels-last (:func:`psvh.nets.blocks.channels_last_`), the fast
+            layout for oneDNN/cuDNN; it changes no value beyond float rounding.
     """
 
     stage_name = "eval"
 
     def __init__(self, vnet: nn.Module, snet: nn.Module, pnet: nn.Module, rnet: nn.Module, hull: VisualHull,
                  categories: list[str], test_hull: HullSource = "predicted",
-                 thresholds: tuple[float, ...] = (0.2, 0.3, 0.4, 0.5)):
+                 thresholds: tuple[float, ...] = (0.2, 0.3, 0.4, 0.5), channels_last: bool = True):
         super().__init__()
         self.vnet, self.snet, self.pnet, self.rnet, self.hull = vnet, snet, pnet, rnet, hull
+        if channels_last:
+            for net in (vnet, snet, pnet, rnet):
+                channels_last_(net)
         self.categories = list(categories)
         self.test_hull = test_hull
         self.thresholds = tuple(float(t) for t in thresholds)

@@ -293,8 +293,8 @@ def test_27_samples_contain_one_sample_hull_for_any_silhouette(sampling):
     K = _K(64).expand(2, 3, 3)
     H1 = visual_hull(S, pose, K, resolution=16, sampling=sampling)
     H27 = visual_hull(S, pose, K, resolution=16, sampling=sampling, samples_per_voxel=27)
-    assert (H27 >= H1).all()
-    assert (H27 > H1).any()
+    assert (H27 >= H1 - 1e-12).all()  # the 1-sample hull takes a faster path: equal up to rounding
+    assert (H27 > H1 + 1e-6).any()
 
 
 def test_eight_samples_keep_thin_parts():
@@ -307,6 +307,30 @@ def test_eight_samples_keep_thin_parts():
     H1 = visual_hull(S, pose, K, resolution=D, sampling="nearest")
     H8 = visual_hull(S, pose, K, resolution=D, sampling="nearest", samples_per_voxel=8)
     assert (H8 >= 0.5).sum() > 2 * (H1 >= 0.5).sum()
+
+
+@pytest.mark.parametrize("sampling", ["bilinear", "nearest"])
+def test_fast_one_sample_path_matches_camera_points(sampling):
+    """The 1-sample hull is built from the grid's separability; it equals sampling S at R q + t, in value
+    and in its gradients."""
+    from psvh.geometry import unit_grid_centers, world_to_camera
+    from psvh.hull.visual_hull import sample_silhouette
+    g = torch.Generator().manual_seed(5)
+    D, width = 8, 32
+    S = torch.rand(2, 1, width, width, generator=g, dtype=D64, requires_grad=True)
+    pose = torch.tensor([[0.13, 0.93, 0.52, 2.0, -3.0, 2.0], [0.6, 0.05, 0.45, 0.0, 1.0, 1.8]], dtype=D64,
+                        requires_grad=True)
+    K = _K(width).expand(2, 3, 3)
+    w = torch.rand(2, 1, D, D, D, generator=g, dtype=D64)
+    fast = visual_hull(S, pose, K, resolution=D, sampling=sampling)
+    grads_fast = torch.autograd.grad((fast * w).sum(), (S, pose))
+    R, t = pose_to_rt(pose, K)
+    slow = sample_silhouette(S, world_to_camera(unit_grid_centers(D, dtype=D64), R, t), K, sampling)
+    slow = slow.reshape(2, 1, D, D, D)
+    grads_slow = torch.autograd.grad((slow * w).sum(), (S, pose))
+    torch.testing.assert_close(fast, slow)
+    for a, b in zip(grads_fast, grads_slow):
+        torch.testing.assert_close(a, b)
 
 
 # ------------------------------------------------------------------------------------------- batching, API
