@@ -3,7 +3,7 @@
 Measured in one process, so every figure is comparable with the matmul reference beside it:
 
 * forward ms/image at batch 24 of the full network (V, S, P, PSVH layer, R) for the ``cpu`` and ``paper``
-  presets, their GFLOPs/image (FlopCounterMode), and achieved GFLOP/s ÷ the GFLOP/s of a large matmul in the
+  presets, eager and ``torch.compile``'d (Inductor, frozen weights), channels-last, their GFLOPs/image (FlopCounterMode), and achieved GFLOP/s ÷ the GFLOP/s of a large matmul in the
   dtype the network runs in (bf16 under autocast where the CPU has AMX, else float32);
 * the PSVH layer's share of a finetune forward+backward step;
 * training images/s per stage (``cpu`` preset, real Lightning stages on generated data);
@@ -64,11 +64,12 @@ def matmul_gflops(device: torch.device, dtype: torch.dtype, n: int = 4096) -> fl
     """GFLOP/s of an n×n×n matmul in ``dtype``: the practical compute limit of this machine."""
     a = torch.randn(n, n, device=device, dtype=dtype)
     b = torch.randn(n, n, device=device, dtype=dtype)
-    seconds = _timeit(lambda: a @ b, device, repeat=5 if device.type == "cpu" else 20)
-    return 2 * n**3 / seconds / 1e9
+    # the best of several calls: the limit is what the machine can reach, not its typical load
+    times = [_timeit(lambda: a @ b, device, repeat=1, warmup=0) for _ in range(10 if device.type == "cpu" else 30)]
+    return 2 * n**3 / min(times) / 1e9
 
 
-def build_model(preset: str, device: torch.device):
+def build_model(preset: str, device: torch.device, channels_last: bool = True):
     """The full network of a preset (untrained; speed does not depend on weights)."""
     from psvh.stages import ReconstructionModule
 
@@ -76,7 +77,7 @@ def build_model(preset: str, device: torch.device):
                            {"model": OmegaConf.load(REPO / f"conf/model/{preset}.yaml")},
                            {"hull": OmegaConf.load(REPO / "conf/hull/default.yaml")})
     nets = {k: instantiate(root.model[k]) for k in ("vnet", "snet", "pnet", "rnet")}
-    module = ReconstructionModule(**nets, hull=instantiate(root.hull), categories=["a"])
+    module = ReconstructionModule(**nets, hull=instantiate(root.hull), categories=["a"], channels_last=channels_last)
     return module.to(device).eval()
 
 
@@ -91,21 +92,50 @@ def fake_batch(device: torch.device, batch: int = BATCH) -> dict[str, torch.Tens
     return {k: v.to(device) for k, v in data.items()}
 
 
-def bench_forward(preset: str, device: torch.device, dtype, limit: float, repeat: int) -> dict:
+def bench_forward(preset: str, device: torch.device, dtype, limit: float, repeat: int, compile: bool) -> dict:
+    """Forward ms/image of the full network at batch 24: eager with NCHW weights (the layout before this
+    optimisation, for the ratio), eager channels-last and (``compile``) ``torch.compile``'d channels-last.
+
+    All run under inference mode and autocast. The compiled one uses Inductor with
+    weight freezing (constant-folded, pre-packed oneDNN weights, conv + activation fusion); its compile time
+    is reported, not timed. ``fraction_of_matmul`` is the better of the two.
+    """
     module = build_model(preset, device)
     batch = fake_batch(device)
 
-    def forward():
-        with torch.inference_mode(), _autocast(device, dtype):
-            module.predict_all(batch, "predicted")
+    def timed(fn) -> float:
+        def forward():
+            with torch.inference_mode(), _autocast(device, dtype):
+                fn(batch, "predicted")
+        return _timeit(forward, device, repeat)
 
     with FlopCounterMode(display=False) as counter, torch.inference_mode():
         module.predict_all(batch, "predicted")
     gflops = counter.get_total_flops() / BATCH / 1e9
-    seconds = _timeit(forward, device, repeat)
-    achieved = gflops * BATCH / seconds
-    return {"ms_per_image": round(seconds / BATCH * 1e3, 3), "gflops_per_image": round(gflops, 3),
-            "achieved_gflops_per_s": round(achieved, 1), "fraction_of_matmul": round(achieved / limit, 3)}
+    modes = {"eager_nchw": timed(build_model(preset, device, channels_last=False).predict_all),
+             "eager": timed(module.predict_all)}
+    result: dict = {"gflops_per_image": round(gflops, 3)}
+    if compile:
+        import torch._inductor.config as inductor_config
+
+        compiled = torch.compile(module.predict_all)
+        try:
+            with inductor_config.patch(freezing=True):
+                start = time.perf_counter()
+                with torch.inference_mode(), _autocast(device, dtype):
+                    compiled(batch, "predicted")
+                result["compile_s"] = round(time.perf_counter() - start, 1)
+                modes["compiled"] = timed(compiled)
+        except Exception as exc:  # no C++ compiler, unsupported op, ...: report it and keep the eager figure
+            result["compile_error"] = f"{type(exc).__name__}: {str(exc).splitlines()[0][:200]}"
+    for mode, seconds in modes.items():
+        achieved = gflops * BATCH / seconds
+        result[mode] = {"ms_per_image": round(seconds / BATCH * 1e3, 3), "achieved_gflops_per_s": round(achieved, 1),
+                        "fraction_of_matmul": round(achieved / limit, 3)}
+    best = min(modes, key=modes.get)
+    result.update(best=best, ms_per_image=result[best]["ms_per_image"],
+                  fraction_of_matmul=result[best]["fraction_of_matmul"])
+    return result
 
 
 def bench_hull_share(device: torch.device, dtype, repeat: int) -> dict:
@@ -194,6 +224,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m psvh.bench", description=__doc__.split("\n\n")[0])
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
     parser.add_argument("--quick", action="store_true", help="fewer repeats (for a smoke check)")
+    parser.add_argument("--no-compile", action="store_true", help="eager forward only (skips torch.compile)")
     parser.add_argument("--out", type=Path, default=Path("outputs/bench/latest.json"))
     args = parser.parse_args(argv)
     device = torch.device(args.device)
@@ -211,7 +242,8 @@ def main(argv: list[str] | None = None) -> int:
         report["gpu"] = torch.cuda.get_device_name()
     limit = matmul_gflops(device, torch.bfloat16 if use_bf16 else torch.float32)
     report["matmul_gflops_per_s"] = round(limit, 1)
-    report["forward"] = {p: bench_forward(p, device, dtype, limit, repeat if p == "cpu" else max(2, repeat // 2))
+    report["forward"] = {p: bench_forward(p, device, dtype, limit, repeat if p == "cpu" else max(2, repeat // 2),
+                                          compile=not args.no_compile)
                          for p in ("cpu", "paper")}
     report["psvh_layer"] = bench_hull_share(device, dtype, repeat)
     report["training"] = bench_training_and_data(device, steps=5 if args.quick else 15)
@@ -225,10 +257,19 @@ def main(argv: list[str] | None = None) -> int:
 def format_report(r: dict) -> str:
     lines = [f"device {r['device']} ({r.get('gpu', r['machine'])}), {r['threads']} threads, {r['autocast']}",
              f"matmul 4096³: {r['matmul_gflops_per_s']:.0f} GFLOP/s (the limit below is relative to this)", "",
-             f"{'preset':<8}{'ms/img':>10}{'GFLOPs/img':>12}{'GFLOP/s':>10}{'÷ matmul':>10}"]
+             "mode: eager_nchw = eager, NCHW weights; eager = eager, channels-last (the default); "
+             "compiled = torch.compile, frozen", "",
+             f"{'preset':<8}{'mode':<12}{'ms/img':>10}{'GFLOPs/img':>12}{'GFLOP/s':>10}{'÷ matmul':>10}"]
     for preset, f in r["forward"].items():
-        lines.append(f"{preset:<8}{f['ms_per_image']:>10.2f}{f['gflops_per_image']:>12.3f}"
-                     f"{f['achieved_gflops_per_s']:>10.0f}{f['fraction_of_matmul']:>10.2f}")
+        for mode in ("eager_nchw", "eager", "compiled"):
+            if mode in f:
+                m = f[mode]
+                lines.append(f"{preset:<8}{mode:<12}{m['ms_per_image']:>10.2f}{f['gflops_per_image']:>12.3f}"
+                             f"{m['achieved_gflops_per_s']:>10.0f}{m['fraction_of_matmul']:>10.2f}")
+        if "compile_s" in f:
+            lines.append(f"{'':<8}(compile {f['compile_s']:.0f} s, not timed)")
+        if "compile_error" in f:
+            lines.append(f"{'':<8}compile failed: {f['compile_error']}")
     h, t = r["psvh_layer"], r["training"]
     lines += ["", f"PSVH layer: {h['hull_fwd_bwd_ms']:.1f} ms of a {h['step_ms']:.0f} ms finetune step "
               f"({h['hull_share_pct']:.1f} %)",

@@ -18,6 +18,7 @@
 
 from __future__ import annotations
 
+import functools
 from typing import Literal
 
 import torch
@@ -44,41 +45,104 @@ def _subvoxel_offsets(samples_per_voxel: int, resolution: int, dtype, device) ->
     raise ValueError(f"samples_per_voxel must be 1, 8 or 27, got {samples_per_voxel}")
 
 
-class _SampleHomogeneous(torch.autograd.Function):
-    """S at grid_sample coordinates given homogeneously, g = h_xy / h_z, with a hand-written backward.
+_SAFE_DEPTH = 1e-2  # grid units; every point at least this far in front: no clamp or mask is needed
 
-    Autograd's chain through the division, clamp and mask costs ~8 passes over (B, N, ·) tensors and made
-    the layer 3× slower than its ``grid_sample``; here the backward is one ``grid_sampler_2d_backward`` and
-    the closed form dl/dh_xy = dl/dg / h_z, dl/dh_z = −(dl/dg · g) / h_z.
+
+def _sample_forward(silhouette: Tensor, h_xy: Tensor, h_z: Tensor, mode: int, eps: float):
+    """S (B, N) at g = h_xy / h_z (grid_sample coordinates given homogeneously), and what the backward needs.
+
+    Points at or behind the camera (h_z ≤ eps) are parked far outside the image, so they read exactly 0, and
+    coordinates are clamped to ±4 so that near-zero depths stay finite. When every point is safely in front
+    (the usual case), neither can matter and both passes are skipped (``clamped`` = False).
     """
+    clamped = bool(h_z.min() <= _SAFE_DEPTH)
+    inv_depth = (h_z.clamp(min=eps) if clamped else h_z).reciprocal()
+    grid = h_xy * inv_depth
+    if clamped:
+        grid.clamp_(-4.0, 4.0).masked_fill_(h_z <= eps, 8.0)
+    values = torch.grid_sampler_2d(silhouette, grid[:, None], mode, 0, False)[:, 0, 0]  # zeros padding
+    return values, grid, inv_depth, clamped
+
+
+def _sample_backward(grad_values: Tensor, silhouette: Tensor, grid: Tensor, inv_depth: Tensor, mode: int,
+                     clamped: bool, need_s: bool, need_h: bool):
+    """dl/dS, dl/dh_xy and −dl/dh_z in closed form: dl/dh_xy = dl/dg / h_z, dl/dh_z = −(dl/dg · g) / h_z
+    (the sign is left to the caller, which folds it into a smaller tensor)."""
+    grad_s, grad_grid = torch.ops.aten.grid_sampler_2d_backward(
+        grad_values[:, None, None].contiguous(), silhouette, grid[:, None], mode, 0, False, [need_s, need_h])
+    if not need_h:
+        return grad_s, None, None
+    grad_xy = grad_grid[:, 0].mul_(inv_depth)
+    if clamped:  # clamped or parked coordinates (|g| ≥ 4) pass no gradient
+        grad_xy.masked_fill_(grid.abs() >= 4.0, 0.0)
+    minus_grad_z = torch.linalg.vecdot(grad_xy, grid)[..., None]
+    return grad_s, grad_xy, minus_grad_z
+
+
+@functools.lru_cache(maxsize=8)
+def _centers_and_one(resolution: int, dtype: torch.dtype, device: torch.device) -> Tensor:
+    """(D³, 4) rows [q, 1] for the voxel centres q of :func:`unit_grid_centers`."""
+    q = unit_grid_centers(resolution, dtype=dtype, device=device)
+    return torch.cat([q, q.new_ones(q.shape[0], 1)], dim=1)
+
+
+# Autograd's chain through the division, clamp and mask costs ~8 passes over (B, N, ·) tensors and made the
+# layer 3× slower than its grid_sample; the two Functions below backpropagate in closed form instead.
+class _SampleHomogeneous(torch.autograd.Function):
+    """S at g = h_xy / h_z for arbitrary homogeneous points (B, N, 2), (B, N, 1)."""
 
     @staticmethod
     def forward(ctx, silhouette, h_xy, h_z, mode: int, eps: float):
-        in_front = h_z > eps
-        inv_depth = h_z.clamp(min=eps).reciprocal()
-        grid = (h_xy * inv_depth).clamp_(-4.0, 4.0)
-        # park points at or behind the camera far outside the image, so they read exactly 0 without NaN/inf
-        grid.masked_fill_(~in_front, 8.0)
-        values = torch.grid_sampler_2d(silhouette, grid[:, None], mode, 0, False)  # zeros padding
+        values, grid, inv_depth, ctx.clamped = _sample_forward(silhouette, h_xy, h_z, mode, eps)
         ctx.save_for_backward(silhouette, grid, inv_depth)
         ctx.mode = mode
-        return values[:, 0, 0]
+        return values
 
     @staticmethod
     def backward(ctx, grad_values):
         silhouette, grid, inv_depth = ctx.saved_tensors
         need_s, need_h = ctx.needs_input_grad[0], ctx.needs_input_grad[1] or ctx.needs_input_grad[2]
-        grad_s = grad_xy = grad_z = None
-        if need_s or need_h:
-            grad_s, grad_grid = torch.ops.aten.grid_sampler_2d_backward(
-                grad_values[:, None, None].contiguous(), silhouette, grid[:, None], ctx.mode, 0, False,
-                [need_s, need_h])
-        if need_h:
-            # clamped or parked coordinates (|g| ≥ 4) pass no gradient: the clamp's and the mask's derivative
-            grad_grid = (grad_grid[:, 0] * inv_depth).masked_fill_(grid.abs() >= 4.0, 0.0)
-            grad_xy = grad_grid
-            grad_z = -(grad_grid * grid).sum(-1, keepdim=True)
+        grad_s, grad_xy, minus_grad_z = _sample_backward(grad_values, silhouette, grid, inv_depth, ctx.mode,
+                                                         ctx.clamped, need_s, need_h)
+        grad_z = None if minus_grad_z is None else -minus_grad_z
         return (grad_s if need_s else None), grad_xy, grad_z, None, None
+
+
+class _SampleGrid(torch.autograd.Function):
+    """S at the projections of every voxel centre q of the unit grid, h = G q + d with G (B, 3, 3), d (B, 3).
+
+    The grid is separable, h[x, y, z] = G₀ c_x + G₁ c_y + G₂ c_z + d, so h is three broadcast additions
+    instead of a (B, D³, 3) × (3, 3) matmul, and dl/d[G | d] = Σ_q dl/dh · [q, 1] is one (B, 3, D³) × (D³, 4)
+    matmul.
+    """
+
+    @staticmethod
+    def forward(ctx, silhouette, G, d, resolution: int, mode: int, eps: float):
+        B, D = G.shape[0], resolution
+        axis = (torch.arange(D, dtype=G.dtype, device=G.device) + 0.5) / D - 0.5  # (D,), unit_grid_centers'
+        h_xy = ((G[:, None, :2, 0] * axis[:, None] + d[:, None, :2]).view(B, D, 1, 1, 2)
+                + (G[:, None, :2, 1] * axis[:, None]).view(B, 1, D, 1, 2)
+                + (G[:, None, :2, 2] * axis[:, None]).view(B, 1, 1, D, 2)).view(B, D**3, 2)
+        h_z = ((G[:, None, 2:, 0] * axis[:, None] + d[:, None, 2:]).view(B, D, 1, 1, 1)
+               + (G[:, None, 2:, 1] * axis[:, None]).view(B, 1, D, 1, 1)
+               + (G[:, None, 2:, 2] * axis[:, None]).view(B, 1, 1, D, 1)).view(B, D**3, 1)
+        values, grid, inv_depth, ctx.clamped = _sample_forward(silhouette, h_xy, h_z, mode, eps)
+        ctx.save_for_backward(silhouette, grid, inv_depth)
+        ctx.mode, ctx.resolution = mode, resolution
+        return values
+
+    @staticmethod
+    def backward(ctx, grad_values):
+        silhouette, grid, inv_depth = ctx.saved_tensors
+        need_s, need_h = ctx.needs_input_grad[0], ctx.needs_input_grad[1] or ctx.needs_input_grad[2]
+        grad_s, grad_xy, minus_grad_z = _sample_backward(grad_values, silhouette, grid, inv_depth, ctx.mode,
+                                                         ctx.clamped, need_s, need_h)
+        grad_G = grad_d = None
+        if need_h:
+            q1 = _centers_and_one(ctx.resolution, grid.dtype, grid.device)  # (N, 4): [q, 1]
+            grad_Gd = torch.cat([grad_xy.transpose(1, 2) @ q1, -(minus_grad_z.transpose(1, 2) @ q1)], dim=1)
+            grad_G, grad_d = grad_Gd[..., :3], grad_Gd[..., 3]  # (B, 3, 3), (B, 3)
+        return (grad_s if need_s else None), grad_G, grad_d, None, None, None
 
 
 _MODES = {"bilinear": 0, "nearest": 1}
@@ -100,20 +164,6 @@ def sample_silhouette(silhouette: Tensor, points_cam: Tensor, K: Tensor, samplin
     """
     h = points_cam @ _to_grid_matrix(K.to(points_cam.dtype), *silhouette.shape[-2:]).transpose(-1, -2)
     return _SampleHomogeneous.apply(silhouette.contiguous(), h[..., :2], h[..., 2:], _MODES[sampling], eps)
-
-
-def _grid_homogeneous(R: Tensor, t: Tensor, M: Tensor, resolution: int) -> tuple[Tensor, Tensor]:
-    """M (R q + t) for every voxel centre q of the unit grid, built from the grid's separability:
-    h[x, y, z] = a_x + b_y + c_z + d (three broadcast (B, D, 3) rows), instead of a (B, D³, 3) × (3, 3)
-    matmul. Returns h_xy (B, D³, 2), h_z (B, D³, 1), flattened like :func:`unit_grid_centers`."""
-    B, D = R.shape[0], resolution
-    axis = (torch.arange(D, dtype=R.dtype, device=R.device) + 0.5) / D - 0.5  # (D,)
-    G = M @ R  # (B, 3, 3): column i maps grid axis i
-    d = (M @ t[..., None])[..., 0]  # (B, 3)
-    rows = [G[:, None, :, i] * axis[None, :, None] for i in range(3)]  # 3 × (B, D, 3)
-    h = ((rows[0] + d[:, None]).view(B, D, 1, 1, 3) + rows[1].view(B, 1, D, 1, 3)) + rows[2].view(B, 1, 1, D, 3)
-    h = h.reshape(B, D**3, 3)
-    return h[..., :2], h[..., 2:]
 
 
 def spatial_gradient(volume: Tensor, resolution: int) -> Tensor:
@@ -191,8 +241,9 @@ def visual_hull(silhouette: Tensor, pose: Tensor, K: Tensor, resolution: int = 3
     R, t = pose_to_rt(pose, K)
     if pose_grad == "autograd" and samples_per_voxel == 1:
         # the common case, ~2× faster: from the grid's separability, without (B, D³, 3) camera points
-        h_xy, h_z = _grid_homogeneous(R, t, _to_grid_matrix(K, *silhouette.shape[-2:]), resolution)
-        values = _SampleHomogeneous.apply(silhouette.contiguous(), h_xy, h_z, _MODES[sampling], 1e-4)
+        M = _to_grid_matrix(K, *silhouette.shape[-2:])
+        G, d = M @ R, (M @ t[..., None])[..., 0]  # h = M (R q + t) = G q + d
+        values = _SampleGrid.apply(silhouette.contiguous(), G, d, resolution, _MODES[sampling], 1e-4)
         return values.reshape(B, 1, resolution, resolution, resolution)
     centers = unit_grid_centers(resolution, dtype=dtype, device=device)  # (N, 3)
     centers_cam = world_to_camera(centers, R, t)  # (B, N, 3)

@@ -204,6 +204,20 @@ def test_out_of_image_reads_zero():
         assert (H[inside] > 1 - 1e-9).all()
 
 
+def test_gradcheck_with_points_near_and_behind_the_camera():
+    """The clamped path (some voxel centres within 1e-2 of the camera plane or behind it) has the same
+    hand-written gradients as the fast one: checked against finite differences in S and in the pose."""
+    from psvh.geometry import unit_grid_centers, world_to_camera
+    S = _blob(32, 17.0, 15.0, 9.0).requires_grad_()
+    K = _K(32)
+    pose = torch.tensor([[0.13, 0.93, 0.52, 0.5, -0.5, 0.45]], dtype=D64, requires_grad=True)
+    R, t = pose_to_rt(pose.detach(), K)
+    depth = world_to_camera(unit_grid_centers(6, dtype=D64), R, t)[..., 2]
+    assert (depth <= 1e-2).any() and (depth > 0.2).any()  # the clamped path, with points in view
+    assert torch.autograd.gradcheck(lambda s, p: visual_hull(s, p, K, resolution=6), (S, pose),
+                                    eps=1e-6, atol=1e-5, rtol=1e-4)
+
+
 @pytest.mark.parametrize("sampling", ["bilinear", "nearest"])
 @pytest.mark.parametrize("pose_grad", ["autograd", "paper"])
 @pytest.mark.parametrize("t_z", [-2.5, 0.2, 0.0])
