@@ -56,6 +56,7 @@ import numpy as np
 import torch
 from PIL import Image, ImageOps
 
+from psvh.callbacks.rerun_entities import camera, grid_frame, silhouette_overlay, to_uint8, voxel_points
 from psvh.data.binvox import write_binvox
 from psvh.geometry import crop_intrinsics, intrinsics_matrix, pose_to_rt, r2n2_intrinsics, resize_intrinsics
 from psvh.io import atomic_write_bytes, atomic_write_text
@@ -188,10 +189,6 @@ def _png_bytes(array: np.ndarray) -> bytes:
     return buffer.getvalue()
 
 
-def _to_uint8(x: np.ndarray) -> np.ndarray:
-    return (np.clip(x, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
-
-
 def safe_names(paths: list[Path]) -> list[str]:
     """Output names: file stems with anything but ``[A-Za-z0-9_.-]`` → ``_``, repeats suffixed ``_2``, ``_3``."""
     names: list[str] = []
@@ -223,24 +220,13 @@ class RrdWriter:
     def log(self, name: str, image: np.ndarray, silhouette: np.ndarray, probs: np.ndarray, mesh,
             K: np.ndarray, R: np.ndarray, t: np.ndarray) -> None:
         rr, rec, root = self.rr, self.rec, f"predictions/{name}"
-        rec.log(root, rr.ViewCoordinates.RIGHT_HAND_Y_UP, static=True)
-        rec.log(f"{root}/grid_bounds", rr.Boxes3D(half_sizes=[[0.5, 0.5, 0.5]], colors=[[128, 128, 128]],
-                                                  radii=0.002), static=True)
-        R_t = R.T.astype(np.float32)
-        plane = float(t[2]) + 0.5 * np.sqrt(3.0) if np.isfinite(t[2]) and t[2] > 0 else 1.0
-        rec.log(f"{root}/camera", rr.Transform3D(translation=-R_t @ t, mat3x3=R_t,
-                                                 relation=rr.TransformRelation.ParentFromChild), static=True)
-        rec.log(f"{root}/camera", rr.Pinhole(image_from_camera=K, resolution=[image.shape[1], image.shape[0]],
-                                             camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=plane),
+        grid_frame(rec, root)
+        for part in camera(K, R, t, image.shape[1], image.shape[0]):
+            rec.log(f"{root}/camera", part, static=True)
+        rec.log(f"{root}/camera/image", rr.Image(to_uint8(image)), static=True)
+        rec.log(f"{root}/camera/silhouette", rr.Image(silhouette_overlay(silhouette, (255, 0, 255)), draw_order=1.0),
                 static=True)
-        rec.log(f"{root}/camera/image", rr.Image(_to_uint8(image)), static=True)
-        overlay = np.zeros(silhouette.shape + (4,), dtype=np.uint8)
-        overlay[..., 0], overlay[..., 2], overlay[..., 3] = 255, 255, _to_uint8(0.6 * silhouette)
-        rec.log(f"{root}/camera/silhouette", rr.Image(overlay, draw_order=1.0), static=True)
-        index = np.argwhere(probs >= self.threshold)
-        centres = (index.astype(np.float32) + 0.5) / probs.shape[0] - 0.5
-        grey = _to_uint8(probs[tuple(index.T)])[:, None].repeat(3, axis=1)
-        rec.log(f"{root}/voxels", rr.Points3D(centres, colors=grey, radii=0.5 / probs.shape[0]), static=True)
+        rec.log(f"{root}/voxels", voxel_points(probs, self.threshold), static=True)
         if mesh is not None:
             rec.log(f"{root}/mesh", rr.Mesh3D(vertex_positions=np.asarray(mesh.vertices, np.float32),
                                               triangle_indices=np.asarray(mesh.faces, np.uint32),
@@ -268,7 +254,7 @@ def write_outputs(out_dir: Path, name: str, prep: Prepared, probs: np.ndarray, s
     buffer = io.BytesIO()
     np.save(buffer, probs.astype(np.float32))
     atomic_write_bytes(out_dir / f"{name}_voxels.npy", buffer.getvalue())
-    atomic_write_bytes(out_dir / f"{name}_silhouette.png", _png_bytes(_to_uint8(silhouette)))
+    atomic_write_bytes(out_dir / f"{name}_silhouette.png", _png_bytes(to_uint8(silhouette)))
     info = {"source": str(source), "euler_deg": [float(a) * 360.0 for a in pose[:3]],
             "euler_convention": "R = Rz(θ3)·Rx(θ2)·Ry(θ1), camera x right, y down, z forward (psvh.geometry)",
             "pose": [float(x) for x in pose], "R": R.tolist(), "t": t.tolist(), "K": prep.K.tolist(),

@@ -35,12 +35,13 @@ import rerun as rr
 import torch
 from lightning.fabric.utilities.apply_func import move_data_to_device
 
+from psvh.callbacks.rerun_entities import camera, grid_frame, silhouette_overlay, to_uint8, voxel_points
+
 GRIDS = ("gt", "coarse", "hull", "refined")  # entity names under voxels/
 GRID_KEYS = {"gt": "voxels_gt", "coarse": "coarse", "hull": "hull", "refined": "refined"}
 REQUIRED_KEYS = ("image", "silhouette_gt", "silhouette_pred", "K", "R", "t", "R_gt", "t_gt",
                  "voxels_gt", "coarse", "category", "name")
 SILHOUETTE_RGB = {"silhouette_gt": (0, 255, 0), "silhouette_pred": (255, 0, 255)}
-SILHOUETTE_ALPHA = 0.6
 
 
 class RerunLogger(pl.Callback):
@@ -169,49 +170,27 @@ class RerunLogger(pl.Callback):
         for n, name in enumerate(_entity_names(v["name"])):
             root = f"{prefix}/{name}"
             if root not in self._static_logged:
-                rec.log(root, rr.ViewCoordinates.RIGHT_HAND_Y_UP, static=True)
-                rec.log(f"{root}/grid_bounds", rr.Boxes3D(half_sizes=[[0.5, 0.5, 0.5]], colors=[[128, 128, 128]],
-                                                          radii=0.002), static=True)
+                grid_frame(rec, root)
                 rec.log(f"{root}/info", rr.TextDocument(f"name: {v['name'][n]}\ncategory: {int(v['category'][n])}"),
                         static=True)
                 self._static_logged.add(root)
-            image = _to_uint8(v["image"][n])
+            image = to_uint8(v["image"][n])
             height, width = image.shape[:2]
             for cam, pose in (("camera_gt", "_gt"), ("camera_pred", "")):
-                self._log_camera(f"{root}/{cam}", v["K"][n], v[f"R{pose}"][n], v[f"t{pose}"][n], width, height)
+                for part in camera(v["K"][n], v[f"R{pose}"][n], v[f"t{pose}"][n], width, height):
+                    rec.log(f"{root}/{cam}", part)
                 rec.log(f"{root}/{cam}/image", rr.Image(image))
             for key in SILHOUETTE_RGB:
-                rec.log(f"{root}/camera_gt/{key}", rr.Image(_silhouette_rgba(v[key][n], SILHOUETTE_RGB[key]),
+                rec.log(f"{root}/camera_gt/{key}", rr.Image(silhouette_overlay(v[key][n], SILHOUETTE_RGB[key]),
                                                             draw_order=1.0 + (key == "silhouette_pred")))
             gt = v["voxels_gt"][n] >= self.voxel_threshold
             for grid in GRIDS:
                 if GRID_KEYS[grid] not in v:
                     continue
                 probs = v[GRID_KEYS[grid]][n]
-                rec.log(f"{root}/voxels/{grid}", self._voxel_points(probs))
+                rec.log(f"{root}/voxels/{grid}", voxel_points(probs, self.voxel_threshold, self.colormap))
                 if grid != "gt":
                     rec.log(f"{root}/iou/{grid}", rr.Scalars(_iou(probs >= self.voxel_threshold, gt)))
-
-    def _log_camera(self, entity: str, K: np.ndarray, R: np.ndarray, t: np.ndarray, width: int, height: int) -> None:
-        """Camera → grid transform (Rᵀ, −Rᵀ t) and the pinhole, its image plane just behind the unit grid."""
-        R_t = R.T.astype(np.float32)
-        depth = float(t[2])
-        plane = depth + 0.5 * np.sqrt(3.0) if np.isfinite(depth) and depth > 0 else 1.0
-        self._rec.log(entity, rr.Transform3D(translation=-R_t @ t, mat3x3=R_t,
-                                             relation=rr.TransformRelation.ParentFromChild))
-        self._rec.log(entity, rr.Pinhole(image_from_camera=K, resolution=[width, height],
-                                         camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=plane))
-
-    def _voxel_points(self, probs: np.ndarray) -> rr.Points3D:
-        """Voxel centres ``((i, j, k) + 0.5) / D − 0.5`` of the voxels with p ≥ threshold, radius half a voxel."""
-        import matplotlib
-
-        index = np.argwhere(probs >= self.voxel_threshold)
-        size = probs.shape[0]
-        centres = (index.astype(np.float32) + 0.5) / size - 0.5
-        p = probs[tuple(index.T)]
-        colors = (matplotlib.colormaps[self.colormap](np.clip(p, 0.0, 1.0))[:, :3] * 255).astype(np.uint8)
-        return rr.Points3D(centres, colors=colors, radii=0.5 / size)
 
 
 # ------------------------------------------------------------------------------------------------ helpers
@@ -255,18 +234,6 @@ def _entity_names(names: list[str]) -> list[str]:
     for n, name in enumerate(names):
         safe = re.sub(r"[^A-Za-z0-9_.\-]", "_", str(name)) or f"sample{n}"
         out.append(safe if safe not in out else f"{safe}_{n}")
-    return out
-
-
-def _to_uint8(image: np.ndarray) -> np.ndarray:
-    return (np.clip(image, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
-
-
-def _silhouette_rgba(prob: np.ndarray, rgb: tuple[int, int, int]) -> np.ndarray:
-    """(H, W) probability → (H, W, 4) uint8 overlay of colour ``rgb`` with alpha ``0.6·p``."""
-    out = np.empty(prob.shape + (4,), dtype=np.uint8)
-    out[..., :3] = rgb
-    out[..., 3] = _to_uint8(SILHOUETTE_ALPHA * prob)
     return out
 
 

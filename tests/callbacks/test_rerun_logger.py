@@ -15,6 +15,7 @@ from rerun.chunk import RrdReader
 from torch.utils.data import DataLoader, Dataset
 
 from psvh.callbacks import RerunLogger
+from psvh.callbacks.rerun_entities import voxel_points
 from psvh.callbacks.rerun_logger import _check_visuals, _entity_names
 
 CONFIG = Path(__file__).resolve().parents[2] / "conf" / "callbacks" / "rerun.yaml"
@@ -143,7 +144,7 @@ def test_voxel_points_at_centres_above_threshold() -> None:
     probs = np.zeros((4, 4, 4), np.float32)
     probs[0, 1, 3] = 0.9
     probs[2, 2, 2] = 0.2  # below threshold
-    points = RerunLogger(voxel_threshold=0.3)._voxel_points(probs)
+    points = voxel_points(probs, threshold=0.3)
     positions = points.positions.as_arrow_array().to_pylist()
     np.testing.assert_allclose(positions, [[-0.375, -0.125, 0.375]])
     np.testing.assert_allclose(points.radii.as_arrow_array().to_pylist(), [0.125])
