@@ -27,14 +27,35 @@ Metadata ``azimuth elevation in_plane distance_ratio fov`` (degrees): camera cen
 ``f = 35/32·W`` px, principal point at the image centre. Because projection is invariant to scaling the camera
 frame, the pose that maps the *unit grid* into the image is ``(R, (R(c·1 − C))/s)`` — so
 ``t_Z = 1.75·distance_ratio / s``.
+
+Precision
+---------
+Every function here runs with autocast disabled (:func:`full_precision`): under bf16 autocast a rotation
+built by matmuls keeps ~3 significant digits, which quantises geodesic errors into 0°, 7.2°, 10.1°, …
 """
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import math
 
 import torch
 from torch import Tensor
+
+
+def full_precision(fn):
+    """Run ``fn`` with CPU and CUDA autocast disabled, so its matmuls keep their inputs' dtype."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with contextlib.ExitStack() as stack:
+            for device in ("cpu", "cuda"):
+                if torch.is_autocast_enabled(device):
+                    stack.enter_context(torch.autocast(device, enabled=False))
+            return fn(*args, **kwargs)
+
+    return wrapper
 
 TWO_PI = 2.0 * math.pi
 R2N2_DISTANCE_SCALE = 1.75
@@ -75,6 +96,7 @@ def crop_intrinsics(K: Tensor, x0: float | Tensor, y0: float | Tensor) -> Tensor
     return K
 
 
+@full_precision
 def resize_intrinsics(K: Tensor, scale_x: float, scale_y: float | None = None) -> Tensor:
     """K after resizing the image by ``scale_x`` (width) and ``scale_y`` (height): u' = s·u scales f and c."""
     scale_y = scale_x if scale_y is None else scale_y
@@ -95,6 +117,7 @@ def _axis_rotation(axis: str, angle: Tensor) -> Tensor:
     return torch.stack(rows, dim=-1).reshape(angle.shape + (3, 3))
 
 
+@full_precision
 def euler_to_matrix(angles: Tensor) -> Tensor:
     """Rotation matrices from Euler angles in turns. angles: (..., 3) [θ1, θ2, θ3] → (..., 3, 3) with
     ``R = Rz(2πθ3) Rx(2πθ2) Ry(2πθ1)``. Periodic: θ and θ + 1 give the same R."""
@@ -102,6 +125,7 @@ def euler_to_matrix(angles: Tensor) -> Tensor:
     return _axis_rotation("z", a[..., 2]) @ _axis_rotation("x", a[..., 1]) @ _axis_rotation("y", a[..., 0])
 
 
+@full_precision
 def matrix_to_euler(R: Tensor) -> Tensor:
     """Inverse of :func:`euler_to_matrix`: (..., 3, 3) → (..., 3) turns in [0, 1).
 
@@ -120,6 +144,7 @@ def wrap_turns(delta: Tensor) -> Tensor:
     return torch.remainder(delta + 0.5, 1.0) - 0.5
 
 
+@full_precision
 def rotation_geodesic_deg(R1: Tensor, R2: Tensor) -> Tensor:
     """Geodesic angle between rotations (..., 3, 3) in degrees: arccos((tr(R1ᵀR2) − 1)/2)."""
     trace = (R1.transpose(-1, -2) @ R2).diagonal(dim1=-2, dim2=-1).sum(-1)
@@ -128,6 +153,7 @@ def rotation_geodesic_deg(R1: Tensor, R2: Tensor) -> Tensor:
 
 
 # ------------------------------------------------------------------------------------------------ poses
+@full_precision
 def pose_to_rt(pose: Tensor, K: Tensor) -> tuple[Tensor, Tensor]:
     """6-D pose (B, 6) and K (B, 3, 3) → R (B, 3, 3), t (B, 3), with t = [t_u/fx·t_Z, t_v/fy·t_Z, t_Z]."""
     R = euler_to_matrix(pose[..., :3])
@@ -136,6 +162,7 @@ def pose_to_rt(pose: Tensor, K: Tensor) -> tuple[Tensor, Tensor]:
     return R, t
 
 
+@full_precision
 def rt_to_pose(R: Tensor, t: Tensor, K: Tensor) -> Tensor:
     """Inverse of :func:`pose_to_rt`: R (B, 3, 3), t (B, 3) with t_Z > 0, K (B, 3, 3) → pose (B, 6)."""
     tz = t[..., 2]
@@ -144,6 +171,7 @@ def rt_to_pose(R: Tensor, t: Tensor, K: Tensor) -> Tensor:
     return torch.cat([matrix_to_euler(R), torch.stack([tu, tv, tz], dim=-1)], dim=-1)
 
 
+@full_precision
 def look_at_rotation(azimuth_deg: Tensor, elevation_deg: Tensor) -> tuple[Tensor, Tensor]:
     """R2N2 camera: world→camera rotation R (..., 3, 3) and unit camera direction C/|C| (..., 3).
 
@@ -159,6 +187,7 @@ def look_at_rotation(azimuth_deg: Tensor, elevation_deg: Tensor) -> tuple[Tensor
     return torch.stack([right, down, forward], dim=-2), direction
 
 
+@full_precision
 def r2n2_pose(azimuth_deg: Tensor, elevation_deg: Tensor, distance_ratio: Tensor, grid_scale: Tensor,
               grid_center: Tensor | float, K: Tensor, in_plane_deg: Tensor | float = 0.0) -> Tensor:
     """Ground-truth 6-D pose **in grid units** for R2N2 metadata (SPEC §6).
@@ -187,6 +216,7 @@ def unit_grid_centers(resolution: int = 32, dtype: torch.dtype = torch.float32,
     return torch.stack(torch.meshgrid(axis, axis, axis, indexing="ij"), dim=-1).reshape(-1, 3)
 
 
+@full_precision
 def world_to_camera(points: Tensor, R: Tensor, t: Tensor) -> Tensor:
     """X = R q + t. points: (B, N, 3) or (N, 3); R: (B, 3, 3); t: (B, 3) → (B, N, 3)."""
     return points @ R.transpose(-1, -2) + t[..., None, :]
@@ -205,6 +235,7 @@ def camera_to_pixel(X: Tensor, K: Tensor, eps: float = 1e-6) -> tuple[Tensor, Te
     return torch.stack([u, v], dim=-1), depth
 
 
+@full_precision
 def project_points(points: Tensor, R: Tensor, t: Tensor, K: Tensor) -> tuple[Tensor, Tensor]:
     """World/grid points (B, N, 3) → pixels (B, N, 2) and camera depth (B, N) under pose (R, t) and K."""
     return camera_to_pixel(world_to_camera(points, R, t), K)

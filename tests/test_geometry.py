@@ -276,3 +276,24 @@ def test_r2n2_pose_maps_unit_grid_like_the_world_camera():
     # the in-plane roll only moves θ3: θ3 = 0.5 + in_plane/360
     torch.testing.assert_close(wrap_turns(pose[:, 2] - (0.5 + in_plane / 360)), torch.zeros(n, dtype=D64),
                                atol=1e-9, rtol=0)
+
+
+def test_pose_geometry_ignores_bf16_autocast():
+    """Under bf16 autocast (the CPU training precision) rotations must keep float32 precision: a 1° azimuth
+    difference measures 1°, not 0° or 7.2° (bf16 matmuls quantise the geodesic angle)."""
+    from psvh.geometry import pose_to_rt, rotation_geodesic_deg
+    from psvh.hull import visual_hull
+    K = intrinsics_matrix(140.0, 128).expand(3, 3, 3)
+    pose = torch.tensor([[0.30, 0.93, 0.5, 1.0, -2.0, 2.0]] * 3)
+    pose[:, 0] += torch.tensor([0.0, 1.0, 2.5]) / 360.0
+    R32, t32 = pose_to_rt(pose, K)
+    H32 = visual_hull(torch.rand(3, 1, 128, 128, generator=torch.Generator().manual_seed(0)), pose, K)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        R, t = pose_to_rt(pose, K)
+        error = rotation_geodesic_deg(R[:1].expand(3, 3, 3), R)
+        H = visual_hull(torch.rand(3, 1, 128, 128, generator=torch.Generator().manual_seed(0)), pose, K)
+    assert R.dtype == torch.float32 and H.dtype == torch.float32
+    torch.testing.assert_close(R, R32)
+    torch.testing.assert_close(t, t32)
+    torch.testing.assert_close(H, H32)
+    torch.testing.assert_close(error, torch.tensor([0.0, 1.0, 2.5]), atol=0.05, rtol=0)

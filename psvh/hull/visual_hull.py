@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from psvh.geometry import pose_to_rt, unit_grid_centers, world_to_camera
+from psvh.geometry import full_precision, pose_to_rt, unit_grid_centers, world_to_camera
 
 Sampling = Literal["bilinear", "nearest"]
 PoseGrad = Literal["autograd", "paper"]
@@ -204,6 +204,7 @@ class _PaperPoseGradient(torch.autograd.Function):
         return grad_s, grad_points, None, None, None
 
 
+@full_precision
 def visual_hull(silhouette: Tensor, pose: Tensor, K: Tensor, resolution: int = 32,
                 sampling: Sampling = "bilinear", samples_per_voxel: int = 1,
                 pose_grad: PoseGrad = "autograd") -> Tensor:

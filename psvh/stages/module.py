@@ -14,8 +14,9 @@ import lightning as L
 import torch
 from torch import Tensor, nn
 
-from psvh.evaluation.metrics import PoseError, SilhouetteIoU, VoxelIoU, per_sample_iou, per_sample_voxel_iou
-from psvh.geometry import pose_to_rt, rotation_geodesic_deg
+from psvh.evaluation.metrics import (PoseError, SilhouetteIoU, VoxelIoU, per_sample_iou, per_sample_voxel_iou,
+                                     pose_errors)
+from psvh.geometry import pose_to_rt
 from psvh.hull import VisualHull
 from psvh.nets.blocks import channels_last_
 
@@ -141,11 +142,10 @@ class ReconstructionModule(L.LightningModule):
         before = per_sample_voxel_iou(torch.sigmoid(out["coarse_logits"].float()), batch["voxels"], 0.4)
         after = (per_sample_voxel_iou(torch.sigmoid(out["refined_logits"].float()), batch["voxels"], 0.4)
                  if "refined_logits" in out else before)
-        R, _ = pose_to_rt(out["pose"].float(), batch["K"])
-        R_gt, _ = pose_to_rt(batch["pose"], batch["K"])
+        rotation_error, _ = pose_errors(out["pose"].float(), batch["pose"], batch["K"])  # float64
         sil_iou = per_sample_iou(torch.sigmoid(out["silhouette_logits"].float()), batch["silhouette"], [0.5])[:, 0]
         rows = {"model_index": batch["model_index"], "view": batch["view"], "category": batch["category"],
-                "iou_before": before, "iou_after": after, "rotation_error_deg": rotation_geodesic_deg(R, R_gt),
+                "iou_before": before, "iou_after": after, "rotation_error_deg": rotation_error.float(),
                 "silhouette_iou": sil_iou.float()}
         self.per_sample.append({k: v.detach().cpu() for k, v in rows.items()})
 

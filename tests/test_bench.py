@@ -1,0 +1,50 @@
+"""psvh.bench: the forward measurement runs both weight layouts and reports consistent figures; the table
+prints every measured row. Timings themselves are not asserted (they are benchmarks, not tests)."""
+
+from __future__ import annotations
+
+import torch
+
+from psvh.bench import bench_forward, build_model, fake_batch, format_report
+
+
+def test_channels_last_model_gives_the_same_outputs():
+    torch.manual_seed(0)
+    a = build_model("cpu", torch.device("cpu"), channels_last=False)
+    b = build_model("cpu", torch.device("cpu"), channels_last=True)
+    b.load_state_dict(a.state_dict())
+    conv = next(m for m in b.vnet.modules() if isinstance(m, torch.nn.Conv2d))
+    assert conv.weight.is_contiguous(memory_format=torch.channels_last)
+    batch = fake_batch(torch.device("cpu"), batch=2)
+    with torch.inference_mode():
+        out_a, out_b = a.predict_all(batch, "predicted"), b.predict_all(batch, "predicted")
+    for key in ("coarse_logits", "silhouette_logits", "pose", "refined_logits"):
+        torch.testing.assert_close(out_a[key], out_b[key], rtol=1e-4, atol=1e-4)
+
+
+def test_forward_report_is_consistent():
+    r = bench_forward("cpu", torch.device("cpu"), None, limit=1000.0, repeat=1, compile=False)
+    assert set(r) >= {"eager_nchw", "eager", "gflops_per_image", "best", "ms_per_image", "fraction_of_matmul"}
+    assert r["gflops_per_image"] > 0.5  # the cpu preset: ≈ 0.65 GFLOPs/img
+    for mode in ("eager_nchw", "eager"):
+        m = r[mode]
+        expected = r["gflops_per_image"] * 1000.0 / m["ms_per_image"] / 1000.0
+        assert abs(m["fraction_of_matmul"] - expected) < 0.002 + 0.01 * expected
+    assert r["ms_per_image"] == min(r["eager_nchw"]["ms_per_image"], r["eager"]["ms_per_image"])
+
+
+def test_format_report_prints_every_row():
+    forward = {"gflops_per_image": 0.654, "best": "compiled", "ms_per_image": 3.0, "fraction_of_matmul": 0.12,
+               "compile_s": 14.0,
+               **{m: {"ms_per_image": ms, "achieved_gflops_per_s": 100.0, "fraction_of_matmul": 0.1}
+                  for m, ms in (("eager_nchw", 6.0), ("eager", 3.5), ("compiled", 3.0))}}
+    report = {"device": "cpu", "machine": "x86_64", "threads": 2, "autocast": "bfloat16",
+              "matmul_gflops_per_s": 1700.0, "forward": {"cpu": forward, "paper": forward},
+              "psvh_layer": {"step_ms": 400.0, "hull_fwd_bwd_ms": 14.0, "hull_share_pct": 3.5},
+              "training": {"train_coarse_images_per_s": 110, "train_refine_images_per_s": 150,
+                           "train_finetune_images_per_s": 65, "generation_views_per_s": 200,
+                           "loader_images_per_s": 1600, "loader_over_training": 10.7},
+              "peak_rss_mb": 1700.0}
+    text = format_report(report)
+    assert text.count("eager_nchw") >= 3 and text.count("compiled") >= 3  # legend + both presets
+    assert "3.5 %" in text and "compile 14 s" in text and "10.7×" in text
