@@ -3,7 +3,8 @@
 Measured in one process, so every figure is comparable with the matmul reference beside it:
 
 * forward ms/image at batch 24 of the full network (V, S, P, PSVH layer, R) for the ``cpu`` and ``paper``
-  presets, eager and ``torch.compile``'d (Inductor, frozen weights), channels-last, their GFLOPs/image (FlopCounterMode), and achieved GFLOP/s ÷ the GFLOP/s of a large matmul in the
+  presets — eager with NCHW weights, eager channels-last, and ``torch.compile``'d (Inductor, frozen
+  weights) — their GFLOPs/image (FlopCounterMode), and achieved GFLOP/s ÷ the GFLOP/s of a large matmul in the
   dtype the network runs in (bf16 under autocast where the CPU has AMX, else float32);
 * the PSVH layer's share of a finetune forward+backward step;
 * training images/s per stage (``cpu`` preset, real Lightning stages on generated data);
@@ -98,7 +99,7 @@ def bench_forward(preset: str, device: torch.device, dtype, limit: float, repeat
 
     All run under inference mode and autocast. The compiled one uses Inductor with
     weight freezing (constant-folded, pre-packed oneDNN weights, conv + activation fusion); its compile time
-    is reported, not timed. ``fraction_of_matmul`` is the better of the two.
+    is reported, not timed. ``fraction_of_matmul`` is the best of the modes.
     """
     module = build_model(preset, device)
     batch = fake_batch(device)

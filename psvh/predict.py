@@ -56,7 +56,8 @@ import numpy as np
 import torch
 from PIL import Image, ImageOps
 
-from psvh.callbacks.rerun_entities import camera, grid_frame, silhouette_overlay, to_uint8, voxel_points
+from psvh.callbacks.rerun_entities import (SILHOUETTE_RGB, camera, grid_frame, silhouette_overlay, to_uint8,
+                                           voxel_points)
 from psvh.data.binvox import write_binvox
 from psvh.geometry import crop_intrinsics, intrinsics_matrix, pose_to_rt, r2n2_intrinsics, resize_intrinsics
 from psvh.io import atomic_write_bytes, atomic_write_text
@@ -224,8 +225,8 @@ class RrdWriter:
         for part in camera(K, R, t, image.shape[1], image.shape[0]):
             rec.log(f"{root}/camera", part, static=True)
         rec.log(f"{root}/camera/image", rr.Image(to_uint8(image)), static=True)
-        rec.log(f"{root}/camera/silhouette", rr.Image(silhouette_overlay(silhouette, (255, 0, 255)), draw_order=1.0),
-                static=True)
+        overlay = silhouette_overlay(silhouette, SILHOUETTE_RGB["silhouette_pred"])
+        rec.log(f"{root}/camera/silhouette", rr.Image(overlay, draw_order=1.0), static=True)
         rec.log(f"{root}/voxels", voxel_points(probs, self.threshold), static=True)
         if mesh is not None:
             rec.log(f"{root}/mesh", rr.Mesh3D(vertex_positions=np.asarray(mesh.vertices, np.float32),

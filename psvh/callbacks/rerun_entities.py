@@ -11,6 +11,7 @@ import numpy as np
 import rerun as rr
 
 SILHOUETTE_ALPHA = 0.6
+SILHOUETTE_RGB = {"silhouette_gt": (0, 255, 0), "silhouette_pred": (255, 0, 255)}  # overlay colours
 
 
 def to_uint8(x: np.ndarray) -> np.ndarray:

@@ -35,13 +35,13 @@ import rerun as rr
 import torch
 from lightning.fabric.utilities.apply_func import move_data_to_device
 
-from psvh.callbacks.rerun_entities import camera, grid_frame, silhouette_overlay, to_uint8, voxel_points
+from psvh.callbacks.rerun_entities import (SILHOUETTE_RGB, camera, grid_frame, silhouette_overlay, to_uint8,
+                                           voxel_points)
 
 GRIDS = ("gt", "coarse", "hull", "refined")  # entity names under voxels/
 GRID_KEYS = {"gt": "voxels_gt", "coarse": "coarse", "hull": "hull", "refined": "refined"}
 REQUIRED_KEYS = ("image", "silhouette_gt", "silhouette_pred", "K", "R", "t", "R_gt", "t_gt",
                  "voxels_gt", "coarse", "category", "name")
-SILHOUETTE_RGB = {"silhouette_gt": (0, 255, 0), "silhouette_pred": (255, 0, 255)}
 
 
 class RerunLogger(pl.Callback):

@@ -48,37 +48,6 @@ def _subvoxel_offsets(samples_per_voxel: int, resolution: int, dtype, device) ->
 _SAFE_DEPTH = 1e-2  # grid units; every point at least this far in front: no clamp or mask is needed
 
 
-def _sample_forward(silhouette: Tensor, h_xy: Tensor, h_z: Tensor, mode: int, eps: float):
-    """S (B, N) at g = h_xy / h_z (grid_sample coordinates given homogeneously), and what the backward needs.
-
-    Points at or behind the camera (h_z ≤ eps) are parked far outside the image, so they read exactly 0, and
-    coordinates are clamped to ±4 so that near-zero depths stay finite. When every point is safely in front
-    (the usual case), neither can matter and both passes are skipped (``clamped`` = False).
-    """
-    clamped = bool(h_z.min() <= _SAFE_DEPTH)
-    inv_depth = (h_z.clamp(min=eps) if clamped else h_z).reciprocal()
-    grid = h_xy * inv_depth
-    if clamped:
-        grid.clamp_(-4.0, 4.0).masked_fill_(h_z <= eps, 8.0)
-    values = torch.grid_sampler_2d(silhouette, grid[:, None], mode, 0, False)[:, 0, 0]  # zeros padding
-    return values, grid, inv_depth, clamped
-
-
-def _sample_backward(grad_values: Tensor, silhouette: Tensor, grid: Tensor, inv_depth: Tensor, mode: int,
-                     clamped: bool, need_s: bool, need_h: bool):
-    """dl/dS, dl/dh_xy and −dl/dh_z in closed form: dl/dh_xy = dl/dg / h_z, dl/dh_z = −(dl/dg · g) / h_z
-    (the sign is left to the caller, which folds it into a smaller tensor)."""
-    grad_s, grad_grid = torch.ops.aten.grid_sampler_2d_backward(
-        grad_values[:, None, None].contiguous(), silhouette, grid[:, None], mode, 0, False, [need_s, need_h])
-    if not need_h:
-        return grad_s, None, None
-    grad_xy = grad_grid[:, 0].mul_(inv_depth)
-    if clamped:  # clamped or parked coordinates (|g| ≥ 4) pass no gradient
-        grad_xy.masked_fill_(grid.abs() >= 4.0, 0.0)
-    minus_grad_z = torch.linalg.vecdot(grad_xy, grid)[..., None]
-    return grad_s, grad_xy, minus_grad_z
-
-
 @functools.lru_cache(maxsize=8)
 def _centers_and_one(resolution: int, dtype: torch.dtype, device: torch.device) -> Tensor:
     """(D³, 4) rows [q, 1] for the voxel centres q of :func:`unit_grid_centers`."""
@@ -89,22 +58,40 @@ def _centers_and_one(resolution: int, dtype: torch.dtype, device: torch.device) 
 # Autograd's chain through the division, clamp and mask costs ~8 passes over (B, N, ·) tensors and made the
 # layer 3× slower than its grid_sample; the two Functions below backpropagate in closed form instead.
 class _SampleHomogeneous(torch.autograd.Function):
-    """S at g = h_xy / h_z for arbitrary homogeneous points (B, N, 2), (B, N, 1)."""
+    """S (B, N) at g = h_xy / h_z for homogeneous points h_xy (B, N, 2), h_z (B, N, 1) in grid_sample's
+    coordinates. Backward: one ``grid_sampler_2d_backward``, then dl/dh_xy = dl/dg / h_z and
+    dl/dh_z = −(dl/dg · g) / h_z.
+
+    Points at or behind the camera (h_z ≤ eps) are parked far outside the image, so they read exactly 0, and
+    coordinates are clamped to ±4 so that near-zero depths stay finite. When every point is safely in front
+    (the usual case) neither can matter, and both passes (and their gradient masks) are skipped.
+    """
 
     @staticmethod
     def forward(ctx, silhouette, h_xy, h_z, mode: int, eps: float):
-        values, grid, inv_depth, ctx.clamped = _sample_forward(silhouette, h_xy, h_z, mode, eps)
+        clamped = bool(h_z.min() <= _SAFE_DEPTH)
+        inv_depth = (h_z.clamp(min=eps) if clamped else h_z).reciprocal()
+        grid = h_xy * inv_depth
+        if clamped:
+            grid.clamp_(-4.0, 4.0).masked_fill_(h_z <= eps, 8.0)
+        values = torch.grid_sampler_2d(silhouette, grid[:, None], mode, 0, False)[:, 0, 0]  # zeros padding
         ctx.save_for_backward(silhouette, grid, inv_depth)
-        ctx.mode = mode
+        ctx.mode, ctx.clamped = mode, clamped
         return values
 
     @staticmethod
     def backward(ctx, grad_values):
         silhouette, grid, inv_depth = ctx.saved_tensors
         need_s, need_h = ctx.needs_input_grad[0], ctx.needs_input_grad[1] or ctx.needs_input_grad[2]
-        grad_s, grad_xy, minus_grad_z = _sample_backward(grad_values, silhouette, grid, inv_depth, ctx.mode,
-                                                         ctx.clamped, need_s, need_h)
-        grad_z = None if minus_grad_z is None else -minus_grad_z
+        grad_s, grad_grid = torch.ops.aten.grid_sampler_2d_backward(
+            grad_values[:, None, None].contiguous(), silhouette, grid[:, None], ctx.mode, 0, False,
+            [need_s, need_h])
+        grad_xy = grad_z = None
+        if need_h:
+            grad_xy = grad_grid[:, 0].mul_(inv_depth)
+            if ctx.clamped:  # clamped or parked coordinates (|g| ≥ 4) pass no gradient
+                grad_xy.masked_fill_(grid.abs() >= 4.0, 0.0)
+            grad_z = -torch.linalg.vecdot(grad_xy, grid)[..., None]
         return (grad_s if need_s else None), grad_xy, grad_z, None, None
 
 
@@ -113,36 +100,28 @@ class _SampleGrid(torch.autograd.Function):
 
     The grid is separable, h[x, y, z] = G₀ c_x + G₁ c_y + G₂ c_z + d, so h is three broadcast additions
     instead of a (B, D³, 3) × (3, 3) matmul, and dl/d[G | d] = Σ_q dl/dh · [q, 1] is one (B, 3, D³) × (D³, 4)
-    matmul.
+    matmul. Sampling and its backward are :class:`_SampleHomogeneous`'s.
     """
 
     @staticmethod
     def forward(ctx, silhouette, G, d, resolution: int, mode: int, eps: float):
         B, D = G.shape[0], resolution
         axis = (torch.arange(D, dtype=G.dtype, device=G.device) + 0.5) / D - 0.5  # (D,), unit_grid_centers'
-        h_xy = ((G[:, None, :2, 0] * axis[:, None] + d[:, None, :2]).view(B, D, 1, 1, 2)
-                + (G[:, None, :2, 1] * axis[:, None]).view(B, 1, D, 1, 2)
-                + (G[:, None, :2, 2] * axis[:, None]).view(B, 1, 1, D, 2)).view(B, D**3, 2)
-        h_z = ((G[:, None, 2:, 0] * axis[:, None] + d[:, None, 2:]).view(B, D, 1, 1, 1)
-               + (G[:, None, 2:, 1] * axis[:, None]).view(B, 1, D, 1, 1)
-               + (G[:, None, 2:, 2] * axis[:, None]).view(B, 1, 1, D, 1)).view(B, D**3, 1)
-        values, grid, inv_depth, ctx.clamped = _sample_forward(silhouette, h_xy, h_z, mode, eps)
-        ctx.save_for_backward(silhouette, grid, inv_depth)
-        ctx.mode, ctx.resolution = mode, resolution
-        return values
+        rows = [G[:, None, :, i] * axis[:, None] for i in range(3)]  # 3 × (B, D, 3)
+        h = ((rows[0] + d[:, None]).view(B, D, 1, 1, 3) + rows[1].view(B, 1, D, 1, 3)
+             + rows[2].view(B, 1, 1, D, 3)).view(B, D**3, 3)
+        ctx.resolution = resolution
+        return _SampleHomogeneous.forward(ctx, silhouette, h[..., :2], h[..., 2:], mode, eps)
 
     @staticmethod
     def backward(ctx, grad_values):
-        silhouette, grid, inv_depth = ctx.saved_tensors
-        need_s, need_h = ctx.needs_input_grad[0], ctx.needs_input_grad[1] or ctx.needs_input_grad[2]
-        grad_s, grad_xy, minus_grad_z = _sample_backward(grad_values, silhouette, grid, inv_depth, ctx.mode,
-                                                         ctx.clamped, need_s, need_h)
+        grad_s, grad_xy, grad_z = _SampleHomogeneous.backward(ctx, grad_values)[:3]
         grad_G = grad_d = None
-        if need_h:
-            q1 = _centers_and_one(ctx.resolution, grid.dtype, grid.device)  # (N, 4): [q, 1]
-            grad_Gd = torch.cat([grad_xy.transpose(1, 2) @ q1, -(minus_grad_z.transpose(1, 2) @ q1)], dim=1)
+        if grad_xy is not None:
+            q1 = _centers_and_one(ctx.resolution, grad_xy.dtype, grad_xy.device)  # (N, 4): [q, 1]
+            grad_Gd = torch.cat([grad_xy.transpose(1, 2) @ q1, grad_z.transpose(1, 2) @ q1], dim=1)  # (B, 3, 4)
             grad_G, grad_d = grad_Gd[..., :3], grad_Gd[..., 3]  # (B, 3, 3), (B, 3)
-        return (grad_s if need_s else None), grad_G, grad_d, None, None, None
+        return grad_s, grad_G, grad_d, None, None, None
 
 
 _MODES = {"bilinear": 0, "nearest": 1}

@@ -7,7 +7,6 @@ can be evaluated (``+stage=eval``).
 
 from __future__ import annotations
 
-from contextlib import nullcontext
 from typing import Literal
 
 import lightning as L
@@ -74,15 +73,13 @@ class ReconstructionModule(L.LightningModule):
     # ----------------------------------------------------------------------------- pipeline
     def make_hull(self, batch: dict, source: HullSource, silhouette: Tensor | None = None,
                   pose: Tensor | None = None) -> Tensor | None:
-        """H (B, 1, 32³) from GT or predicted silhouette/pose, in float32 (outside autocast: pose precision
-        decides the hull, and bf16 has 8 bits of mantissa)."""
+        """H (B, 1, 32³) from GT or predicted silhouette/pose, in float32 (the layer itself runs outside
+        autocast: pose precision decides the hull, and bf16 has 8 bits of mantissa)."""
         if source == "none" or self.rnet_channels == 1:
             return None
         if source == "gt":
             silhouette, pose = batch["silhouette"], batch["pose"]
-        device_type = batch["image"].device.type
-        with torch.autocast(device_type, enabled=False) if device_type in ("cpu", "cuda") else nullcontext():
-            return self.hull(silhouette.float(), pose.float(), batch["K"].float())
+        return self.hull(silhouette.float(), pose.float(), batch["K"].float())
 
     def predict_all(self, batch: dict, hull_source: HullSource, refine: bool = True) -> dict[str, Tensor]:
         """Run the sub-nets on ``batch["image"]``: logits of V, S, V⁺ (if ``refine``), the pose, and H."""
