@@ -1,8 +1,10 @@
-# Laptop-size sub-networks: the same classes and I/O as `paper`, ≈ 1.5 % of its forward FLOPs
-# (≈ 0.65 GFLOPs per image for V+S+P+R), for training the whole pipeline in minutes on a 2-core CPU
+# Laptop-size sub-networks: the same classes and I/O as `paper`, ≈ 5 % of its forward FLOPs
+# (≈ 2.3 GFLOPs per image for V+S+P+R), for training the whole pipeline in minutes on a 2-core CPU
 # under bf16 autocast. Cheaper where it costs little accuracy: a stride-2 5x5 stem (no conv at 128²),
-# no block at 64², one 3x3 conv per residual block, narrow 3D decoders. Kept for thin parts (legs, wings):
-# the V decoder's and R-Net's 32³ stages and R-Net's full-resolution skip e1.
+# no block at 64², one 3x3 conv per residual block. The 3D nets are `subvoxel`: no multi-channel 32³
+# maps, whose memory traffic (not arithmetic) made them ~60 % of the step; V and R predict 8 logits per
+# 16³ cell and R-Net reads its 32³ maps as 16³ cells of 8 voxels, so thin parts (legs, wings) keep their
+# full resolution. The saved time pays for 16³–4³ stages 2–8× wider than before (SPEC §2 has the paper's).
 preset: cpu
 
 vnet:
@@ -18,8 +20,9 @@ vnet:
     stage_kinds: [none, res, res, res, res]
     block_convs: 1
   feature_dim: 256
-  decoder_channels: [64, 32, 16, 8]
-  block_convs: [1, 1, 1]
+  decoder_channels: [128, 64, 64]  # at 4³, 8³, 16³; then 8 logits per 16³ cell → 32³
+  block_convs: [1, 1]
+  subvoxel: true
   head_channels: 0
   head_convs: 0
 
@@ -62,9 +65,10 @@ rnet:
   _target_: psvh.nets.RNet
   _convert_: all
   in_channels: ${ablation.rnet_inputs}   # 1, 2 or 4 input maps, set by the ablation
-  channels: [8, 16, 32, 64]
+  channels: [32, 64, 128]          # at 16³ (the 32³ maps as 2³ cells: 8·C channels), 8³, 4³
   first_kernel: 3
   bottleneck_channels: 128
-  block_convs: [1, 0, 0]           # convs after the up-convs at 8³, 16³, 32³
+  block_convs: [1, 1]              # convs after the up-convs at 8³, 16³
+  subvoxel: true
   head_channels: 0
   head_convs: 0

@@ -98,28 +98,59 @@ class _SampleHomogeneous(torch.autograd.Function):
 class _SampleGrid(torch.autograd.Function):
     """S at the projections of every voxel centre q of the unit grid, h = G q + d with G (B, 3, 3), d (B, 3).
 
-    The grid is separable, h[x, y, z] = G₀ c_x + G₁ c_y + G₂ c_z + d, so h is three broadcast additions
-    instead of a (B, D³, 3) × (3, 3) matmul, and dl/d[G | d] = Σ_q dl/dh · [q, 1] is one (B, 3, D³) × (D³, 4)
-    matmul. Sampling and its backward are :class:`_SampleHomogeneous`'s.
+    The grid is separable, h[x, y, z] = G₀ c_x + G₁ c_y + G₂ c_z + d, so each of h_x, h_y, h_z is one
+    broadcast addition of per-axis rows, and dl/d[G | d] = Σ_q dl/dh · [q, 1] is one (B, 3, D³) × (D³, 4)
+    matmul. Everything is planar, (B, D³) per coordinate: elementwise ops over an innermost axis of 2 (x, y
+    interleaved, as grid_sample stores them) run ~5× slower on CPU, so only grid_sample's own input and output
+    are interleaved. When some point is not safely in front of the camera, it is :class:`_SampleHomogeneous`
+    with its clamps and masks instead.
     """
 
     @staticmethod
     def forward(ctx, silhouette, G, d, resolution: int, mode: int, eps: float):
         B, D = G.shape[0], resolution
         axis = (torch.arange(D, dtype=G.dtype, device=G.device) + 0.5) / D - 0.5  # (D,), unit_grid_centers'
-        rows = [G[:, None, :, i] * axis[:, None] for i in range(3)]  # 3 × (B, D, 3)
-        h = ((rows[0] + d[:, None]).view(B, D, 1, 1, 3) + rows[1].view(B, 1, D, 1, 3)
-             + rows[2].view(B, 1, 1, D, 3)).view(B, D**3, 3)
-        ctx.resolution = resolution
-        return _SampleHomogeneous.forward(ctx, silhouette, h[..., :2], h[..., 2:], mode, eps)
+        rows = [G[:, :, i, None] * axis for i in range(3)]  # 3 × (B, 3, D): axis i's term of h_x, h_y, h_z
+        rows[0] = rows[0] + d[..., None]
+        # (B, 3, D, D) planes over (x, y), then (B, 3, D, D, D) = (B, 3, D³)
+        h = (rows[0][..., :, None, None] + rows[1][..., None, :, None]) + rows[2][..., None, None, :]
+        h = h.view(B, 3, D**3)
+        ctx.resolution, ctx.mode = resolution, mode
+        ctx.planar = not bool(h[:, 2].min() <= _SAFE_DEPTH)
+        if not ctx.planar:  # near or behind the camera: the general path
+            h = h.transpose(1, 2)
+            return _SampleHomogeneous.forward(ctx, silhouette, h[..., :2], h[..., 2:], mode, eps)
+        inv_depth = h[:, 2].reciprocal()  # (B, N)
+        grid = G.new_empty(B, 1, D**3, 2)
+        torch.mul(h[:, 0], inv_depth, out=grid[:, 0, :, 0])
+        torch.mul(h[:, 1], inv_depth, out=grid[:, 0, :, 1])
+        values = torch.grid_sampler_2d(silhouette, grid, mode, 0, False)[:, 0, 0]  # zeros padding
+        ctx.save_for_backward(silhouette, grid, inv_depth)
+        return values
 
     @staticmethod
     def backward(ctx, grad_values):
-        grad_s, grad_xy, grad_z = _SampleHomogeneous.backward(ctx, grad_values)[:3]
+        if not ctx.planar:
+            grad_s, grad_xy, grad_z = _SampleHomogeneous.backward(ctx, grad_values)[:3]
+            grad_h = None if grad_xy is None else torch.cat([grad_xy, grad_z], dim=2).transpose(1, 2)
+        else:
+            silhouette, grid, inv_depth = ctx.saved_tensors
+            need_s, need_h = ctx.needs_input_grad[0], ctx.needs_input_grad[1] or ctx.needs_input_grad[2]
+            B, N = inv_depth.shape
+            grad_s, grad_grid = torch.ops.aten.grid_sampler_2d_backward(
+                grad_values.reshape(B, 1, 1, N), silhouette, grid, ctx.mode, 0, False, [need_s, need_h])
+            grad_h = None
+            if need_h:  # dl/dh_xy = dl/dg / h_z,  dl/dh_z = −Σ dl/dh_xy · g
+                grad_h = grad_grid.new_empty(B, 3, N)
+                for c in range(2):
+                    torch.mul(grad_grid[:, 0, :, c], inv_depth, out=grad_h[:, c])
+                torch.mul(grad_h[:, 0], grid[:, 0, :, 0], out=grad_h[:, 2])
+                grad_h[:, 2].addcmul_(grad_h[:, 1], grid[:, 0, :, 1]).neg_()
+            grad_s = grad_s if need_s else None
         grad_G = grad_d = None
-        if grad_xy is not None:
-            q1 = _centers_and_one(ctx.resolution, grad_xy.dtype, grad_xy.device)  # (N, 4): [q, 1]
-            grad_Gd = torch.cat([grad_xy.transpose(1, 2) @ q1, grad_z.transpose(1, 2) @ q1], dim=1)  # (B, 3, 4)
+        if grad_h is not None:
+            q1 = _centers_and_one(ctx.resolution, grad_h.dtype, grad_h.device)  # (N, 4): [q, 1]
+            grad_Gd = grad_h @ q1  # (B, 3, 4)
             grad_G, grad_d = grad_Gd[..., :3], grad_Gd[..., 3]  # (B, 3, 3), (B, 3)
         return grad_s, grad_G, grad_d, None, None, None
 

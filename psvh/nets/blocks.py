@@ -137,6 +137,31 @@ class UpBlock3d(nn.Module):
         return d0 if self.body is None else d0 + self.body(d0)
 
 
+def space_to_depth_3d(x: torch.Tensor, factor: int = 2) -> torch.Tensor:
+    """``B×C×D×H×W -> B×(C·f³)×(D/f)×(H/f)×(W/f)``: each f³ cell's voxels become channels (lossless).
+
+    Channel order: ``c·f³ + (i·f + j)·f + k`` for the voxel at offset (i, j, k) inside the cell. Inverse of
+    :func:`depth_to_space_3d`.
+    """
+    B, C, D, H, W = x.shape
+    f = factor
+    if D % f or H % f or W % f:
+        raise ValueError(f"space_to_depth_3d: size {D}×{H}×{W} is not divisible by {f}")
+    x = x.reshape(B, C, D // f, f, H // f, f, W // f, f).permute(0, 1, 3, 5, 7, 2, 4, 6)
+    return x.reshape(B, C * f**3, D // f, H // f, W // f)
+
+
+def depth_to_space_3d(x: torch.Tensor, factor: int = 2) -> torch.Tensor:
+    """``B×(C·f³)×D×H×W -> B×C×fD×fH×fW`` (3-D pixel shuffle), the inverse of :func:`space_to_depth_3d`."""
+    B, Cf, D, H, W = x.shape
+    f = factor
+    if Cf % f**3:
+        raise ValueError(f"depth_to_space_3d: {Cf} channels are not a multiple of {f}³")
+    C = Cf // f**3
+    x = x.reshape(B, C, f, f, f, D, H, W).permute(0, 1, 5, 2, 6, 3, 7, 4)
+    return x.reshape(B, C, D * f, H * f, W * f)
+
+
 def per_stage(value: int | Sequence[int], stages: int, name: str) -> tuple[int, ...]:
     """Broadcast an int to ``stages`` entries, or check that a sequence has exactly ``stages`` entries."""
     if isinstance(value, int):

@@ -16,7 +16,8 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from psvh.nets.blocks import UpBlock3d, activation, check_shape, conv3d, per_stage, xavier_init_
+from psvh.nets.blocks import (UpBlock3d, activation, check_shape, conv3d, depth_to_space_3d, per_stage,
+                              space_to_depth_3d, xavier_init_)
 
 VALID_IN_CHANNELS = (1, 2, 4)
 GRID = 32
@@ -36,6 +37,11 @@ class RNet(nn.Module):
         block_convs: 3³ convs after each decoder up-conv (8³, 16³, 32³), an int or one per block (paper 2).
         head_channels: channels of the stride-1 block at 32³ (paper 16); 0 = no head block.
         head_convs: 3³ convs inside the head block (paper 3).
+        subvoxel: no 32³ stage: the maps enter as 16³ cells with 8·C channels (each 2³ block's voxels,
+            lossless), ``channels`` and ``block_convs`` list 16³, 8³, 4³ (three and two entries), and the last
+            conv gives 8 logits per cell (3-D pixel shuffle). Every voxel's hull value still reaches the
+            output at full resolution; the 32³ maps with 8–16 channels, which cost memory traffic rather than
+            arithmetic on a CPU, are gone.
     """
 
     def __init__(
@@ -47,39 +53,40 @@ class RNet(nn.Module):
         block_convs: int | Sequence[int] = 2,
         head_channels: int = 16,
         head_convs: int = 3,
+        subvoxel: bool = False,
     ) -> None:
         super().__init__()
         if in_channels not in VALID_IN_CHANNELS:
             raise ValueError(f"RNet in_channels must be one of {VALID_IN_CHANNELS} ([V], [V,H] or "
                              f"[V,H,V(1-H),H(1-V)]), got {in_channels}")
-        channels = per_stage(channels, 4, "channels")
-        convs = per_stage(block_convs, 3, "block_convs")
-        self.in_channels = in_channels
-        self.channels = channels
-        c1, c2, c3, c4 = channels
-        self.e1 = nn.Sequential(conv3d(in_channels, c1, first_kernel), activation())
-        self.e2 = nn.Sequential(conv3d(c1, c2, 3, stride=2), activation())
-        self.e3 = nn.Sequential(conv3d(c2, c3, 3, stride=2), activation())
-        self.e4 = nn.Sequential(conv3d(c3, c4, 3, stride=2), activation())
+        levels = 3 if subvoxel else 4
+        channels = per_stage(channels, levels, "channels")
+        convs = per_stage(block_convs, levels - 1, "block_convs")
+        self.in_channels, self.channels, self.subvoxel = in_channels, channels, subvoxel
+        # encoder e1 (full size), e2.. (stride 2) down to 4³; decoder d2.. mirrors it (d1 is the FC below)
+        self.e1 = nn.Sequential(conv3d(in_channels * (8 if subvoxel else 1), channels[0], first_kernel), activation())
+        for i in range(1, levels):
+            self.add_module(f"e{i + 1}", nn.Sequential(conv3d(channels[i - 1], channels[i], 3, stride=2), activation()))
+        c4 = channels[-1]
         # The 4³ valid conv to 1³ and its mirrored transposed conv are linear layers on the flattened 4³ grid.
         self.e5 = nn.Sequential(nn.Flatten(), nn.Linear(c4 * 64, bottleneck_channels), activation())
         self.d1 = nn.Sequential(nn.Linear(bottleneck_channels, c4 * 64), activation())
-        self.d2 = UpBlock3d(c4, c3, convs[0])
-        self.d3 = UpBlock3d(c3, c2, convs[1])
-        self.d4 = UpBlock3d(c2, c1, convs[2])
+        for i in range(levels - 1):
+            self.add_module(f"d{i + 2}", UpBlock3d(channels[-1 - i], channels[-2 - i], convs[i]))
+        c1 = channels[0]
         self.head = UpBlock3d(c1, head_channels, head_convs, upsample=False) if head_channels > 0 else nn.Identity()
-        self.out = conv3d(head_channels if head_channels > 0 else c1, 1, 3)
+        self.out = conv3d(head_channels if head_channels > 0 else c1, 8 if subvoxel else 1, 3)
+        self.levels = levels
         xavier_init_(self)
 
     def forward(self, maps: torch.Tensor, coarse_logits: torch.Tensor) -> torch.Tensor:
         check_shape(maps, (None, self.in_channels, GRID, GRID, GRID), "RNet maps")
         check_shape(coarse_logits, (maps.shape[0], 1, GRID, GRID, GRID), "RNet coarse_logits")
-        e1 = self.e1(maps)
-        e2 = self.e2(e1)
-        e3 = self.e3(e2)
-        e4 = self.e4(e3)
-        d = self.d1(self.e5(e4)).view(e4.shape) + e4
-        d = self.d2(d) + e3
-        d = self.d3(d) + e2
-        d = self.d4(d) + e1
-        return self.out(self.head(d)) + coarse_logits
+        skips = [self.e1(space_to_depth_3d(maps) if self.subvoxel else maps)]
+        for i in range(2, self.levels + 1):
+            skips.append(getattr(self, f"e{i}")(skips[-1]))
+        d = self.d1(self.e5(skips[-1])).view(skips[-1].shape) + skips[-1]
+        for i in range(2, self.levels + 1):
+            d = getattr(self, f"d{i}")(d) + skips[-i]
+        residual = self.out(self.head(d))
+        return (depth_to_space_3d(residual) if self.subvoxel else residual) + coarse_logits

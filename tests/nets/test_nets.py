@@ -162,7 +162,7 @@ def test_cpu_preset_flops_at_most_ten_percent_of_paper() -> None:
     total_paper = sum(g for _, g in paper.values())
     total_cpu = sum(g for _, g in cpu.values())
     assert total_cpu <= 0.10 * total_paper, (total_cpu, total_paper)
-    assert 0.1 < total_cpu < 1.0  # the laptop budget: a few tenths of a GFLOP per image
+    assert 0.5 < total_cpu < 4.0  # the laptop budget: a few GFLOPs per image
 
 
 def test_summary_cli_prints_both_presets(capsys: pytest.CaptureFixture[str]) -> None:
