@@ -44,7 +44,12 @@ def _sync(device: torch.device) -> None:
 
 
 def _timeit(fn, device: torch.device, repeat: int, warmup: int = 1) -> float:
-    """Median seconds per call."""
+    """Best (minimum) seconds per call over ``repeat`` calls.
+
+    Every figure of the report, the matmul limit included, is a best-of-N, so that ratios compare like with
+    like: on a shared machine the slower calls measure other tenants, not the code (timings here vary by
+    ~25 % from run to run, and a best-of-N limit beside a median forward made the ratio swing with them).
+    """
     for _ in range(warmup):
         fn()
     _sync(device)
@@ -54,7 +59,7 @@ def _timeit(fn, device: torch.device, repeat: int, warmup: int = 1) -> float:
         fn()
         _sync(device)
         times.append(time.perf_counter() - start)
-    return sorted(times)[len(times) // 2]
+    return min(times)
 
 
 def _autocast(device: torch.device, dtype: torch.dtype | None):
@@ -65,9 +70,7 @@ def matmul_gflops(device: torch.device, dtype: torch.dtype, n: int = 4096) -> fl
     """GFLOP/s of an n×n×n matmul in ``dtype``: the practical compute limit of this machine."""
     a = torch.randn(n, n, device=device, dtype=dtype)
     b = torch.randn(n, n, device=device, dtype=dtype)
-    # the best of several calls: the limit is what the machine can reach, not its typical load
-    times = [_timeit(lambda: a @ b, device, repeat=1, warmup=0) for _ in range(10 if device.type == "cpu" else 30)]
-    return 2 * n**3 / min(times) / 1e9
+    return 2 * n**3 / _timeit(lambda: a @ b, device, repeat=10 if device.type == "cpu" else 30) / 1e9
 
 
 def build_model(preset: str, device: torch.device, channels_last: bool = True):

@@ -1,0 +1,62 @@
+"""Tests of psvh/nets/blocks: the 3-D space-to-depth / pixel-shuffle pair and the subvoxel 3D nets built on it."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from psvh.nets import RNet, VNet
+from psvh.nets.blocks import depth_to_space_3d, space_to_depth_3d
+
+
+def test_space_to_depth_channel_order_by_hand() -> None:
+    x = torch.arange(2 * 3 * 4 * 6 * 8, dtype=torch.float32).reshape(2, 3, 4, 6, 8)
+    y = space_to_depth_3d(x)
+    assert y.shape == (2, 24, 2, 3, 4)
+    # voxel (2i + a, 2j + b, 2k + c) of channel ch is channel ch·8 + (a·2 + b)·2 + c of cell (i, j, k)
+    for ch, a, b, c, i, j, k in [(0, 0, 0, 0, 0, 0, 0), (1, 1, 0, 1, 1, 2, 3), (2, 0, 1, 1, 1, 0, 2)]:
+        assert y[1, ch * 8 + (a * 2 + b) * 2 + c, i, j, k] == x[1, ch, 2 * i + a, 2 * j + b, 2 * k + c]
+
+
+def test_depth_to_space_inverts_space_to_depth() -> None:
+    x = torch.randn(2, 5, 8, 4, 6)
+    assert torch.equal(depth_to_space_3d(space_to_depth_3d(x)), x)
+    y = torch.randn(1, 16, 3, 3, 3)
+    assert torch.equal(space_to_depth_3d(depth_to_space_3d(y)), y)
+
+
+def test_space_to_depth_rejects_odd_sizes() -> None:
+    with pytest.raises(ValueError, match="not divisible by 2"):
+        space_to_depth_3d(torch.zeros(1, 1, 4, 5, 4))
+    with pytest.raises(ValueError, match="not a multiple of 2³"):
+        depth_to_space_3d(torch.zeros(1, 12, 2, 2, 2))
+
+
+def test_subvoxel_vnet_puts_each_cell_logit_on_its_own_voxel() -> None:
+    net = VNet(encoder=dict(stem_channels=8, stem_kernel=5, stem_stride=2, stem_convs=0, linear_stem_and_plain=False,
+                            stage_channels=[8, 8, 8, 8, 8], stage_kinds=["none"] * 5, block_convs=1),
+               feature_dim=16, decoder_channels=[8, 8, 8], block_convs=[0, 0], head_channels=0, subvoxel=True)
+    with torch.no_grad():
+        net.decoder.out.weight.zero_()
+        net.decoder.out.bias.copy_(torch.arange(8.0))
+        logits = net(torch.rand(1, 3, 128, 128))
+    assert logits.shape == (1, 1, 32, 32, 32)
+    for a in range(2):
+        for b in range(2):
+            for c in range(2):
+                assert torch.all(logits[0, 0, a::2, b::2, c::2] == (a * 2 + b) * 2 + c)
+
+
+def test_subvoxel_rnet_sees_every_voxel_of_its_maps() -> None:
+    torch.manual_seed(0)
+    net = RNet(in_channels=2, channels=[8, 8, 8], first_kernel=3, bottleneck_channels=8, block_convs=[0, 0],
+               head_channels=0, subvoxel=True)
+    maps, coarse = torch.rand(1, 2, 32, 32, 32), torch.zeros(1, 1, 32, 32, 32)
+    with torch.no_grad():
+        base = net(maps, coarse)
+        for voxel in [(0, 0, 0), (5, 6, 7), (31, 30, 1)]:  # each parity inside its 2³ cell
+            moved = maps.clone()
+            moved[0, 1][voxel] += 1.0
+            assert (net(moved, coarse) - base).abs()[0, 0][voxel] > 0
+    with pytest.raises(ValueError, match="channels needs 3 entries"):
+        RNet(channels=[8, 16, 32, 64], subvoxel=True)
