@@ -64,27 +64,26 @@ def check_model(record: ModelRecord, image_size: int = IMAGE_SIZE) -> tuple[dict
     if problems:
         return None, problems
     rgba = np.stack(images)
-    recall = gt_hull_recall(voxels, meta[: len(images)], rgba)
-    recall_voxel = gt_hull_recall(voxels, meta[: len(images)], rgba, samples_per_voxel=27)
+    recall, recall_voxel = gt_hull_recalls(voxels, meta[: len(images)], rgba, samples_per_voxel=(1, 27))
     return {"synset": record.synset, "model": record.model, "views": len(images),
             "voxels": int(voxels.occupancy.sum()), "hull_recall": round(recall, 4),
             "hull_recall_voxel": round(recall_voxel, 4)}, []
 
 
-def gt_hull_recall(voxels, meta: np.ndarray, rgba: np.ndarray, samples_per_voxel: int = 1) -> float:
-    """Mean over views of the fraction of GT voxels inside the GT hull (H ≥ 0.5), with 1 (centre) or 27
-    (voxel cube) samples per voxel."""
+def gt_hull_recalls(voxels, meta: np.ndarray, rgba: np.ndarray, samples_per_voxel: tuple[int, ...]) -> list[float]:
+    """Per sample count (1 = voxel centre, 27 = voxel cube), the mean over views of the fraction of GT voxels
+    inside the GT hull (H ≥ 0.5). The GT poses and masks are built once for all counts."""
     V, size = rgba.shape[0], rgba.shape[1]
     silhouettes = torch.from_numpy(rgba[..., 3] > 127).to(torch.float32)[:, None]
     K = r2n2_intrinsics(size).expand(V, 3, 3)
     m = torch.from_numpy(meta).to(torch.float32)
     pose = r2n2_pose(m[:, 0], m[:, 1], m[:, 3], torch.full((V,), voxels.scale), voxels.center_offset, K,
                      in_plane_deg=m[:, 2])
-    hull = visual_hull(silhouettes, pose, K, samples_per_voxel=samples_per_voxel)[:, 0]
     occupied = torch.from_numpy(voxels.occupancy)
     if not occupied.any():
-        return 0.0
-    return float((hull[:, occupied] >= 0.5).float().mean(dim=1).mean())
+        return [0.0] * len(samples_per_voxel)
+    hulls = (visual_hull(silhouettes, pose, K, samples_per_voxel=n)[:, 0] for n in samples_per_voxel)
+    return [float((hull[:, occupied] >= 0.5).float().mean(dim=1).mean()) for hull in hulls]
 
 
 def diagnose(root: str | Path, progress: bool = True) -> dict:

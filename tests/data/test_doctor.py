@@ -113,15 +113,15 @@ def test_real_tree_is_healthy(real_report):
 def test_voxel_recall_still_catches_a_wrong_camera(real_r2n2_root, what, perturb):
     """The conservative 27-sample test must not hide disagreeing cameras: on the real airplane (thin wings)
     a camera a few degrees or 13 % off drops it from 0.99 to ≤ 0.93."""
-    from psvh.data.doctor import gt_hull_recall, load_model_views
+    from psvh.data.doctor import gt_hull_recalls, load_model_views
     from psvh.data.r2n2 import scan_tree
     records, _ = scan_tree(real_r2n2_root)
     airplane = next(r for r in records if r.synset == "02691156")
     voxels, meta, rgba = load_model_views(airplane)
-    good = gt_hull_recall(voxels, meta, rgba, samples_per_voxel=27)
+    (good,) = gt_hull_recalls(voxels, meta, rgba, samples_per_voxel=(27,))
     bad_meta = meta.copy()
     perturb(bad_meta)
-    bad = gt_hull_recall(voxels, bad_meta, rgba, samples_per_voxel=27)
+    (bad,) = gt_hull_recalls(voxels, bad_meta, rgba, samples_per_voxel=(27,))
     assert good >= 0.98
     assert bad < good - 0.05, (what, good, bad)
 
