@@ -23,7 +23,7 @@ import torch
 from hydra.utils import instantiate
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.plugins.io import TorchCheckpointIO
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from psvh.io import atomic_write_text as _atomic_write_text
 
@@ -112,11 +112,27 @@ def stage_chain(cfg: DictConfig) -> list[str]:
     return chain
 
 
+def _world_size(cfg: DictConfig) -> int | str:
+    """Processes that train together (devices × nodes): each takes ``data.batch_size`` per step, so the
+    world size changes the weights. Devices chosen at run time (``"auto"``, ``-1``) stay as written."""
+    devices, nodes = cfg.trainer.get("devices", 1), int(cfg.trainer.get("num_nodes", 1))
+    if isinstance(devices, str) and devices.isdigit():
+        devices = int(devices)
+    if isinstance(devices, int) and devices > 0:
+        return devices * nodes
+    if isinstance(devices, (list, tuple, ListConfig)):
+        return len(devices) * nodes
+    return f"{devices}x{nodes}"
+
+
 def stage_key(cfg: DictConfig, stage: str) -> str:
     """Hash of everything that determines ``stage``'s weights, including its upstream stage's key."""
     model = OmegaConf.to_container(cfg.model, resolve=True)
     parts = {"stage": stage, "seed": cfg.seed,
              "training": OmegaConf.to_container(cfg.training[stage], resolve=True)}
+    world_size = _world_size(cfg)
+    if world_size != 1:  # single-process keys (and the checkpoints stored under them) stay as they were
+        parts["world_size"] = world_size
     if stage == "coarse":
         parts.update(data=_data_identity(cfg), nets={k: model[k] for k in ("vnet", "snet", "pnet")})
     else:

@@ -162,6 +162,9 @@ def test_ablations_share_upstream_stages(chain, caplog):
     ("data.num_workers=1", set()),
     ("data.eval_batch_size=8", set()),
     ("trainer.limit_val_batches=2", set()),
+    ("trainer.devices=2", {"coarse", "refine", "finetune"}),  # DDP: 2 × batch_size per step
+    ("trainer.num_nodes=2", {"coarse", "refine", "finetune"}),
+    ("trainer.devices=1", set()),
 ])
 def test_stage_keys_follow_what_determines_the_weights(chain, override, changed):
     cfg = chain.compose("+stage=finetune", override)
