@@ -25,7 +25,7 @@ def test_channels_last_model_gives_the_same_outputs():
 def test_forward_report_is_consistent():
     r = bench_forward("cpu", torch.device("cpu"), None, limit=1000.0, repeat=1, compile=False)
     assert set(r) >= {"eager_nchw", "eager", "gflops_per_image", "best", "ms_per_image", "fraction_of_matmul"}
-    assert r["gflops_per_image"] > 0.5  # the cpu preset: ≈ 0.65 GFLOPs/img
+    assert r["gflops_per_image"] > 1.0  # the cpu preset: ≈ 2.3 GFLOPs/img
     for mode in ("eager_nchw", "eager"):
         m = r[mode]
         expected = r["gflops_per_image"] * 1000.0 / m["ms_per_image"] / 1000.0
