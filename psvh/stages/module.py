@@ -112,16 +112,19 @@ class ReconstructionModule(L.LightningModule):
         self.pose_error = PoseError(C)
 
     def _evaluate_batch(self, batch: dict) -> dict[str, Tensor]:
+        """Update the metrics with one batch → the probabilities ``coarse``, ``silhouette`` and (with a
+        refiner) ``refined``, float32, and ``pose``."""
         out = self.predict_all(batch, self.test_hull, refine=self.uses_refiner)
-        coarse = torch.sigmoid(out["coarse_logits"].float())
-        silhouette = torch.sigmoid(out["silhouette_logits"].float())
+        probs = {"coarse": torch.sigmoid(out["coarse_logits"].float()),
+                 "silhouette": torch.sigmoid(out["silhouette_logits"].float()), "pose": out["pose"].float()}
         cat = batch["category"]
-        self.iou_coarse.update(coarse, batch["voxels"], cat)
-        self.silhouette_iou.update(silhouette, batch["silhouette"], cat)
-        self.pose_error.update(out["pose"].float(), batch["pose"], batch["K"], cat)
+        self.iou_coarse.update(probs["coarse"], batch["voxels"], cat)
+        self.silhouette_iou.update(probs["silhouette"], batch["silhouette"], cat)
+        self.pose_error.update(probs["pose"], batch["pose"], batch["K"], cat)
         if "refined_logits" in out:
-            self.iou_refined.update(torch.sigmoid(out["refined_logits"].float()), batch["voxels"], cat)
-        return out
+            probs["refined"] = torch.sigmoid(out["refined_logits"].float())
+            self.iou_refined.update(probs["refined"], batch["voxels"], cat)
+        return probs
 
     def validation_step(self, batch: dict, batch_idx: int) -> None:
         self._evaluate_batch(batch)
@@ -135,12 +138,11 @@ class ReconstructionModule(L.LightningModule):
         self.per_sample = []
 
     def test_step(self, batch: dict, batch_idx: int) -> None:
-        out = self._evaluate_batch(batch)
-        before = per_sample_voxel_iou(torch.sigmoid(out["coarse_logits"].float()), batch["voxels"], 0.4)
-        after = (per_sample_voxel_iou(torch.sigmoid(out["refined_logits"].float()), batch["voxels"], 0.4)
-                 if "refined_logits" in out else before)
-        rotation_error, _ = pose_errors(out["pose"].float(), batch["pose"], batch["K"])  # float64
-        sil_iou = per_sample_iou(torch.sigmoid(out["silhouette_logits"].float()), batch["silhouette"], [0.5])[:, 0]
+        probs = self._evaluate_batch(batch)
+        before = per_sample_voxel_iou(probs["coarse"], batch["voxels"], 0.4)
+        after = per_sample_voxel_iou(probs["refined"], batch["voxels"], 0.4) if "refined" in probs else before
+        rotation_error, _ = pose_errors(probs["pose"], batch["pose"], batch["K"])  # float64
+        sil_iou = per_sample_iou(probs["silhouette"], batch["silhouette"], [0.5])[:, 0]
         rows = {"model_index": batch["model_index"], "view": batch["view"], "category": batch["category"],
                 "iou_before": before, "iou_after": after, "rotation_error_deg": rotation_error.float(),
                 "silhouette_iou": sil_iou.float()}
