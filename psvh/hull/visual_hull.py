@@ -46,6 +46,7 @@ def _subvoxel_offsets(samples_per_voxel: int, resolution: int, dtype, device) ->
 
 
 _SAFE_DEPTH = 1e-2  # grid units; every point at least this far in front: no clamp or mask is needed
+_EPS = 1e-4  # grid units; points at depth ≤ eps are behind the camera and read 0
 
 
 @functools.lru_cache(maxsize=8)
@@ -167,7 +168,7 @@ def _to_grid_matrix(K: Tensor, height: int, width: int) -> Tensor:
 
 
 def sample_silhouette(silhouette: Tensor, points_cam: Tensor, K: Tensor, sampling: Sampling = "bilinear",
-                      eps: float = 1e-4) -> Tensor:
+                      eps: float = _EPS) -> Tensor:
     """Read ``silhouette`` (B, 1, H, W) at the projections of camera-frame points (B, N, 3) → (B, N).
 
     Points outside the image or at depth ≤ eps read 0. Differentiable in ``silhouette`` and ``points_cam``.
@@ -254,7 +255,7 @@ def visual_hull(silhouette: Tensor, pose: Tensor, K: Tensor, resolution: int = 3
         # the common case, ~2× faster: from the grid's separability, without (B, D³, 3) camera points
         M = _to_grid_matrix(K, *silhouette.shape[-2:])
         G, d = M @ R, (M @ t[..., None])[..., 0]  # h = M (R q + t) = G q + d
-        values = _SampleGrid.apply(silhouette.contiguous(), G, d, resolution, _MODES[sampling], 1e-4)
+        values = _SampleGrid.apply(silhouette.contiguous(), G, d, resolution, _MODES[sampling], _EPS)
         return values.reshape(B, 1, resolution, resolution, resolution)
     centers = unit_grid_centers(resolution, dtype=dtype, device=device)  # (N, 3)
     centers_cam = world_to_camera(centers, R, t)  # (B, N, 3)

@@ -76,17 +76,19 @@ class RNet(nn.Module):
         c1 = channels[0]
         self.head = UpBlock3d(c1, head_channels, head_convs, upsample=False) if head_channels > 0 else nn.Identity()
         self.out = conv3d(head_channels if head_channels > 0 else c1, 8 if subvoxel else 1, 3)
-        self.levels = levels
+        # plain lists (not registered again) of the modules above, in the order forward runs them
+        self._downs = [getattr(self, f"e{i}") for i in range(2, levels + 1)]
+        self._ups = [getattr(self, f"d{i}") for i in range(2, levels + 1)]
         xavier_init_(self)
 
     def forward(self, maps: torch.Tensor, coarse_logits: torch.Tensor) -> torch.Tensor:
         check_shape(maps, (None, self.in_channels, GRID, GRID, GRID), "RNet maps")
         check_shape(coarse_logits, (maps.shape[0], 1, GRID, GRID, GRID), "RNet coarse_logits")
         skips = [self.e1(space_to_depth_3d(maps) if self.subvoxel else maps)]
-        for i in range(2, self.levels + 1):
-            skips.append(getattr(self, f"e{i}")(skips[-1]))
+        for down in self._downs:
+            skips.append(down(skips[-1]))
         d = self.d1(self.e5(skips[-1])).view(skips[-1].shape) + skips[-1]
-        for i in range(2, self.levels + 1):
-            d = getattr(self, f"d{i}")(d) + skips[-i]
+        for up, skip in zip(self._ups, reversed(skips[:-1])):
+            d = up(d) + skip
         residual = self.out(self.head(d))
         return (depth_to_space_3d(residual) if self.subvoxel else residual) + coarse_logits
