@@ -208,11 +208,17 @@ def r2n2_pose(azimuth_deg: Tensor, elevation_deg: Tensor, distance_ratio: Tensor
 
 
 # ------------------------------------------------------------------------------------------- projection
+def unit_grid_axis(resolution: int = 32, dtype: torch.dtype = torch.float32,
+                   device: torch.device | str | None = None) -> Tensor:
+    """(D,) voxel-centre coordinates along one axis of the unit grid: ``(i + 0.5) / D − 0.5``."""
+    return (torch.arange(resolution, dtype=dtype, device=device) + 0.5) / resolution - 0.5
+
+
 def unit_grid_centers(resolution: int = 32, dtype: torch.dtype = torch.float32,
                       device: torch.device | str | None = None) -> Tensor:
     """Voxel centres of the unit grid, (D³, 3), flattened in [x, y, z] C-order (x slowest), so that values
     computed per point reshape to a (D, D, D) volume indexed [x, y, z]."""
-    axis = (torch.arange(resolution, dtype=dtype, device=device) + 0.5) / resolution - 0.5
+    axis = unit_grid_axis(resolution, dtype, device)
     return torch.stack(torch.meshgrid(axis, axis, axis, indexing="ij"), dim=-1).reshape(-1, 3)
 
 

@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from psvh.geometry import full_precision, pose_to_rt, unit_grid_centers, world_to_camera
+from psvh.geometry import full_precision, pose_to_rt, unit_grid_axis, unit_grid_centers, world_to_camera
 
 Sampling = Literal["bilinear", "nearest"]
 PoseGrad = Literal["autograd", "paper"]
@@ -110,7 +110,7 @@ class _SampleGrid(torch.autograd.Function):
     @staticmethod
     def forward(ctx, silhouette, G, d, resolution: int, mode: int, eps: float):
         B, D = G.shape[0], resolution
-        axis = (torch.arange(D, dtype=G.dtype, device=G.device) + 0.5) / D - 0.5  # (D,), unit_grid_centers'
+        axis = unit_grid_axis(D, G.dtype, G.device)  # (D,)
         rows = [G[:, :, i, None] * axis for i in range(3)]  # 3 × (B, 3, D): axis i's term of h_x, h_y, h_z
         rows[0] = rows[0] + d[..., None]
         # (B, 3, D, D) planes over (x, y), then (B, 3, D, D, D) = (B, 3, D³)
