@@ -6,3 +6,7 @@ Conventions (frames, units, voxel axes) are stated once, in :mod:`psvh.geometry`
 """
 
 __version__ = "0.1.0"
+
+from psvh.precision import register_resolvers as _register_resolvers
+
+_register_resolvers()

@@ -71,7 +71,7 @@ def intrinsics_matrix(focal: float | Tensor, width: float, height: float | None 
     height = width if height is None else height
     cx, cy = (width / 2.0, height / 2.0) if principal_point is None else principal_point
     focal = torch.as_tensor(focal, dtype=dtype)
-    K = torch.zeros(focal.shape + (3, 3), dtype=dtype)
+    K = torch.zeros(focal.shape + (3, 3), dtype=dtype, device=focal.device)
     K[..., 0, 0] = focal
     K[..., 1, 1] = focal
     K[..., 0, 2] = cx
@@ -100,7 +100,7 @@ def crop_intrinsics(K: Tensor, x0: float | Tensor, y0: float | Tensor) -> Tensor
 def resize_intrinsics(K: Tensor, scale_x: float, scale_y: float | None = None) -> Tensor:
     """K after resizing the image by ``scale_x`` (width) and ``scale_y`` (height): u' = s·u scales f and c."""
     scale_y = scale_x if scale_y is None else scale_y
-    S = torch.diag(torch.tensor([scale_x, scale_y, 1.0], dtype=K.dtype))
+    S = torch.diag(torch.tensor([scale_x, scale_y, 1.0], dtype=K.dtype, device=K.device))
     return S @ K
 
 

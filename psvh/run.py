@@ -7,25 +7,17 @@ config into the run folder. ``-m ablation=full,no_hull,...`` sweeps (Hydra multi
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
 import sys
 
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
+from psvh.precision import cpu_precision  # noqa: F401  (re-exported for psvh.bench)
+
 log = logging.getLogger("psvh")
-
-
-def cpu_precision() -> str:
-    """bf16 autocast where the CPU has native bf16 matmuls (AMX / avx512_bf16), float32 elsewhere."""
-    try:
-        flags = open("/proc/cpuinfo").read()
-    except OSError:
-        return "32-true"
-    return "bf16-mixed" if ("amx_bf16" in flags or "avx512_bf16" in flags) else "32-true"
-
-
-OmegaConf.register_new_resolver("psvh_cpu_precision", cpu_precision, replace=True)
 
 
 class _DropTips(logging.Filter):
@@ -61,7 +53,8 @@ def main(cfg: DictConfig) -> float | None:
                   ", ".join(missing), missing[0])
         sys.exit(1)
     try:
-        metrics = run_pipeline(cfg)
+        with this_job_only():
+            metrics = run_pipeline(cfg)
     except (ConfigError, R2N2Error, PermissionError, FloatingPointError) as exc:
         if cfg.get("debug"):
             raise
@@ -70,6 +63,43 @@ def main(cfg: DictConfig) -> float | None:
     test = metrics.get("test", {})
     after = test.get("iou_after", test.get("iou_before", {})).get("0.4", {})
     return after.get("mean")  # the objective, for Hydra sweepers
+
+
+@contextlib.contextmanager
+def this_job_only():
+    """Inside a multirun (``-m``) job: make what Lightning reads to spawn DDP ranks describe this job alone.
+
+    Lightning's ``_SubprocessScriptLauncher`` (``_hydra_subprocess_cmd``) starts ranks 1..N with ``sys.argv``
+    plus ``hydra.run.dir=<HydraConfig run.dir>``: under ``-m`` that is the whole sweep, run again by every
+    rank, in the run folder instead of this job's. So for the job's duration ``sys.argv`` holds the job's own
+    task overrides (no ``-m``), and ``hydra.run.dir`` this job's output folder. Afterwards ``sys.argv`` and
+    ``os.environ`` are restored and the process group is destroyed: the next job of a sequential sweep runs
+    in this process and must spawn its own ranks (Lightning treats ``LOCAL_RANK``, which it set here, as
+    "ranks are already running", and would reuse a process group whose other ranks have exited).
+    Outside a multirun this does nothing.
+    """
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+    from omegaconf import read_write
+
+    hydra_cfg = HydraConfig.get()
+    if hydra_cfg.mode != RunMode.MULTIRUN:
+        yield
+        return
+    argv, env = list(sys.argv), dict(os.environ)
+    sys.argv[1:] = list(hydra_cfg.overrides.task)
+    with read_write(hydra_cfg.run):
+        hydra_cfg.run.dir = hydra_cfg.runtime.output_dir
+    try:
+        yield
+    finally:
+        import torch.distributed as dist
+
+        if dist.is_available() and dist.is_initialized():
+            dist.destroy_process_group()
+        sys.argv[:] = argv
+        os.environ.clear()
+        os.environ.update(env)
 
 
 def preflight(argv: list[str]) -> None:

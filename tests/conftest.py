@@ -63,7 +63,7 @@ def compose_psvh(tmp_path_factory):
     Hydra app (``paths.output_dir`` would interpolate ``${hydra:runtime.output_dir}``, so it is set here)."""
     from hydra import compose, initialize_config_dir
 
-    import psvh.run  # noqa: F401  registers the psvh_cpu_precision resolver
+    import psvh  # noqa: F401  registers the psvh_precision resolver
 
     default_root = tmp_path_factory.mktemp("psvh_out")
 

@@ -46,7 +46,7 @@ def test_groups_hold_the_documented_choices():
 @pytest.mark.parametrize(("group", "choice"), ALL_CHOICES, ids=[f"{g}={c}" for g, c in ALL_CHOICES])
 def test_every_choice_composes_and_resolves(compose_psvh, group, choice):
     cfg = compose_psvh(*_override(group, choice))
-    OmegaConf.resolve(cfg)  # every interpolation (incl. the psvh_cpu_precision resolver) resolves
+    OmegaConf.resolve(cfg)  # every interpolation (incl. the psvh_precision resolver) resolves
     assert not OmegaConf.missing_keys(cfg), OmegaConf.missing_keys(cfg)
     if group == "stage":
         assert cfg.stage.name == choice
@@ -163,9 +163,34 @@ def test_trainers_compose(compose_psvh, tmp_path):
     trainer = instantiate(cpu.trainer, logger=False, enable_checkpointing=False, default_root_dir=str(tmp_path))
     assert trainer.num_devices == 1
     gpu, ddp = compose_psvh("trainer=gpu").trainer, compose_psvh("trainer=ddp").trainer
-    assert (gpu.accelerator, gpu.precision) == ("gpu", "bf16-mixed")
+    assert gpu.accelerator == "gpu" and gpu.benchmark and not cpu.trainer.benchmark
     assert (ddp.strategy, ddp.devices, ddp.accelerator) == ("ddp", 2, "auto")
-    assert ddp.limit_val_batches == cpu.trainer.limit_val_batches  # inherits cpu's defaults
+    # a GPU node's DDP run takes the GPU settings, not the 2-core CPU's 8 validation batches
+    assert ddp.limit_val_batches == gpu.limit_val_batches != cpu.trainer.limit_val_batches
+
+
+@pytest.mark.parametrize("bf16_gpu", [True, False])
+def test_gpu_and_ddp_precision_follow_the_gpu_not_the_host_cpu(compose_psvh, monkeypatch, bf16_gpu):
+    import torch
+
+    import psvh.precision
+
+    monkeypatch.setattr(psvh.precision, "cpu_precision", lambda: "32-true")  # a host CPU without AMX
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda *a, **k: bf16_gpu)
+    want = "bf16-mixed" if bf16_gpu else "16-mixed"
+    assert compose_psvh("trainer=gpu").trainer.precision == want
+    assert compose_psvh("trainer=ddp").trainer.precision == want  # accelerator auto, a GPU visible
+    assert compose_psvh("trainer=ddp", "trainer.accelerator=cpu").trainer.precision == "32-true"  # gloo
+    assert compose_psvh("trainer=cpu").trainer.precision == "32-true"
+
+
+@pytest.mark.parametrize("flags, want", [("fpu avx2 avx512f", "32-true"), ("avx512f amx_bf16 amx_tile", "bf16-mixed"),
+                                         ("avx512_bf16 avx512f", "bf16-mixed")])
+def test_cpu_precision_from_cpu_flags(flags, want):
+    from psvh.precision import cpu_precision
+
+    assert cpu_precision(f"processor\t: 0\nflags\t\t: {flags}\n") == want
 
 
 @pytest.mark.parametrize("data", ["synthetic", "r2n2"])

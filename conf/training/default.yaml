@@ -1,5 +1,6 @@
 # Stage schedules for the embedded benchmark on a laptop CPU (the paper's: training=paper).
 # Each stage: Trainer length/validation settings, and `module` = the LightningModule with its optimiser.
+batch_size: 32                   # images per optimiser step, all ranks together (data.batch_size follows it)
 checkpoint_every_n_steps: 100    # resumable: an interrupted stage loses at most this many steps
 coarse:
   max_steps: 1500

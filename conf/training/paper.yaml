@@ -3,6 +3,7 @@
 defaults:
   - default
   - _self_
+batch_size: 24
 coarse:
   max_steps: 80000
   val_check_interval: 5000

@@ -49,6 +49,13 @@ _SAFE_DEPTH = 1e-2  # grid units; every point at least this far in front: no cla
 _EPS = 1e-4  # grid units; points at depth ≤ eps are behind the camera and read 0
 
 
+def _needs_clamp(depth: Tensor) -> bool:
+    """Whether some point is not safely in front of the camera. On CPU a read of the minimum depth lets the
+    usual case skip the clamps and masks; on a GPU that read would stall the stream once per step, and the
+    clamped path costs little there, so it is always taken (its values are the same when nothing clamps)."""
+    return depth.device.type != "cpu" or bool(depth.min() <= _SAFE_DEPTH)
+
+
 @functools.lru_cache(maxsize=8)
 def _centers_and_one(resolution: int, dtype: torch.dtype, device: torch.device) -> Tensor:
     """(D³, 4) rows [q, 1] for the voxel centres q of :func:`unit_grid_centers`."""
@@ -70,7 +77,7 @@ class _SampleHomogeneous(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, silhouette, h_xy, h_z, mode: int, eps: float):
-        clamped = bool(h_z.min() <= _SAFE_DEPTH)
+        clamped = _needs_clamp(h_z)
         inv_depth = (h_z.clamp(min=eps) if clamped else h_z).reciprocal()
         grid = h_xy * inv_depth
         if clamped:
@@ -117,7 +124,7 @@ class _SampleGrid(torch.autograd.Function):
         h = (rows[0][..., :, None, None] + rows[1][..., None, :, None]) + rows[2][..., None, None, :]
         h = h.view(B, 3, D**3)
         ctx.resolution, ctx.mode = resolution, mode
-        ctx.planar = not bool(h[:, 2].min() <= _SAFE_DEPTH)
+        ctx.planar = not _needs_clamp(h[:, 2])
         if not ctx.planar:  # near or behind the camera: the general path
             h = h.transpose(1, 2)
             return _SampleHomogeneous.forward(ctx, silhouette, h[..., :2], h[..., 2:], mode, eps)

@@ -13,14 +13,18 @@ import lightning as L
 import torch
 from torch import Tensor, nn
 
-from psvh.evaluation.metrics import (PoseError, SilhouetteIoU, VoxelIoU, per_sample_iou, per_sample_voxel_iou,
-                                     pose_errors)
+from psvh.evaluation.metrics import (R2N2_VOXEL_THRESHOLD, PoseError, SilhouetteIoU, VoxelIoU, per_sample_iou,
+                                     per_sample_voxel_iou, pose_errors)
 from psvh.geometry import pose_to_rt
 from psvh.hull import VisualHull
 from psvh.nets.blocks import channels_last_
 
 HullSource = Literal["gt", "predicted", "none"]
 NETS = ("vnet", "snet", "pnet", "rnet")
+# per_sample.csv's columns and their dtypes (kept on the CPU during the test epoch)
+PER_SAMPLE_COLUMNS = {"model_index": torch.int64, "view": torch.int64, "category": torch.int64,
+                      "iou_before": torch.float32, "iou_after": torch.float32, "rotation_error_deg": torch.float32,
+                      "silhouette_iou": torch.float32}
 
 
 def rnet_input_maps(coarse: Tensor, hull: Tensor | None, channels: int) -> Tensor:
@@ -67,8 +71,10 @@ class ReconstructionModule(L.LightningModule):
         if self.rnet_channels > 1 and test_hull == "none":
             raise ValueError("test_hull='none' needs an R-Net with 1 input map (ablation=no_hull)")
         self.uses_refiner = True
-        self._reset_metrics()
-        self.per_sample: list[dict] = []
+        self._build_metrics()
+        self._per_sample_rows: list[dict[str, Tensor]] = []
+        self.per_sample: dict[str, Tensor] | None = None  # set at the end of each test epoch
+        self.results: dict | None = None  # set at the end of each test epoch (see on_test_epoch_end)
 
     # ----------------------------------------------------------------------------- pipeline
     def make_hull(self, batch: dict, source: HullSource, silhouette: Tensor | None = None,
@@ -104,12 +110,19 @@ class ReconstructionModule(L.LightningModule):
         return result
 
     # ----------------------------------------------------------------------------- evaluation
-    def _reset_metrics(self) -> None:
+    def _build_metrics(self) -> None:
+        """The metric objects, built once: they are submodules, so ``.to(device)`` moves their states, and
+        ``reset()`` keeps them on that device (rebuilding them would put them back on the CPU). Value checks
+        are off: every check is a device sync, and the inputs are sigmoids and data-module targets."""
         C = len(self.categories)
-        self.iou_coarse = VoxelIoU(C, self.thresholds)
-        self.iou_refined = VoxelIoU(C, self.thresholds)
-        self.silhouette_iou = SilhouetteIoU(C)
-        self.pose_error = PoseError(C)
+        self.iou_coarse = VoxelIoU(C, self.thresholds, validate_args=False)
+        self.iou_refined = VoxelIoU(C, self.thresholds, validate_args=False)
+        self.silhouette_iou = SilhouetteIoU(C, validate_args=False)
+        self.pose_error = PoseError(C, validate_args=False)
+
+    def _reset_metrics(self) -> None:
+        for metric in (self.iou_coarse, self.iou_refined, self.silhouette_iou, self.pose_error):
+            metric.reset()
 
     def _evaluate_batch(self, batch: dict) -> dict[str, Tensor]:
         """Update the metrics with one batch → the probabilities ``coarse``, ``silhouette`` and (with a
@@ -135,55 +148,77 @@ class ReconstructionModule(L.LightningModule):
 
     def on_test_epoch_start(self) -> None:
         self._reset_metrics()
-        self.per_sample = []
+        self._per_sample_rows, self.per_sample, self.results = [], None, None
 
     def test_step(self, batch: dict, batch_idx: int) -> None:
         probs = self._evaluate_batch(batch)
-        before = per_sample_voxel_iou(probs["coarse"], batch["voxels"], 0.4)
-        after = per_sample_voxel_iou(probs["refined"], batch["voxels"], 0.4) if "refined" in probs else before
+        before = per_sample_voxel_iou(probs["coarse"], batch["voxels"], R2N2_VOXEL_THRESHOLD)
+        after = (per_sample_voxel_iou(probs["refined"], batch["voxels"], R2N2_VOXEL_THRESHOLD)
+                 if "refined" in probs else before)
         rotation_error, _ = pose_errors(probs["pose"], batch["pose"], batch["K"])  # float64
-        sil_iou = per_sample_iou(probs["silhouette"], batch["silhouette"], [0.5])[:, 0]
+        sil_iou = per_sample_iou(probs["silhouette"], batch["silhouette"], [self.silhouette_iou.threshold])[:, 0]
         rows = {"model_index": batch["model_index"], "view": batch["view"], "category": batch["category"],
-                "iou_before": before, "iou_after": after, "rotation_error_deg": rotation_error.float(),
-                "silhouette_iou": sil_iou.float()}
-        self.per_sample.append({k: v.detach().cpu() for k, v in rows.items()})
+                "iou_before": before, "iou_after": after, "rotation_error_deg": rotation_error,
+                "silhouette_iou": sil_iou}
+        self._per_sample_rows.append({k: v.detach().to("cpu", PER_SAMPLE_COLUMNS[k]) for k, v in rows.items()})
 
     def on_test_epoch_end(self) -> None:
-        """Under DDP each rank saw a shard: gather the per-sample rows (the metrics sync themselves)."""
-        if self.trainer.world_size > 1 and self.per_sample:
-            local = {k: torch.cat([r[k] for r in self.per_sample]).to(self.device) for k in self.per_sample[0]}
-            gathered = self.all_gather(local)  # (world, N) each; the distributed sampler pads shards equally
-            self.per_sample = [{k: v.reshape(-1).cpu() for k, v in gathered.items()}]
+        """Results are computed here, inside the test epoch: under DDP the metric states are still on this
+        rank's device and the process group still lives (after ``trainer.test`` returns, Lightning's teardown
+        has moved the states to the CPU, which NCCL cannot sync)."""
+        self.per_sample = self._gather_per_sample()
+        self.results = self._compute_results()
+
+    def _gather_per_sample(self) -> dict[str, Tensor]:
+        """Every test image's row once, rank-major. Evaluation shards are unpadded (the data module's
+        sampler), so they may differ in length by one: each rank pads to the longest and the padding is cut."""
+        local = {k: (torch.cat([r[k] for r in self._per_sample_rows]) if self._per_sample_rows
+                     else torch.zeros(0, dtype=dtype)) for k, dtype in PER_SAMPLE_COLUMNS.items()}
+        if self.trainer.world_size == 1:
+            return local
+        count = torch.tensor(len(local["view"]), device=self.device)
+        counts = self.all_gather(count).reshape(-1)  # (world,)
+        longest = int(counts.max())
+        padded = {k: torch.cat([v, v.new_zeros(longest - len(v))]).to(self.device) for k, v in local.items()}
+        gathered = self.all_gather(padded)  # (world, longest) each
+        keep = (torch.arange(longest, device=self.device)[None] < counts[:, None]).reshape(-1)
+        return {k: v.reshape(-1)[keep].cpu() for k, v in gathered.items()}
 
     def _summary(self, prefix: str = "") -> dict[str, float]:
-        t = self.thresholds.index(0.4) if 0.4 in self.thresholds else 0
-        out = {f"{prefix}iou_before": float(self.iou_coarse.compute()["mean"][t])}
+        t = self.thresholds.index(R2N2_VOXEL_THRESHOLD) if R2N2_VOXEL_THRESHOLD in self.thresholds else 0
+        out = {f"{prefix}iou_before": float(self.iou_coarse.compute()["mean"].reshape(-1)[t])}
         if self.iou_refined.update_count:
-            out[f"{prefix}iou_after"] = float(self.iou_refined.compute()["mean"][t])
+            out[f"{prefix}iou_after"] = float(self.iou_refined.compute()["mean"].reshape(-1)[t])
         pose = self.pose_error.compute()
         out[f"{prefix}rotation_median_deg"] = float(pose["rotation_median_deg"])
         out[f"{prefix}translation_mean_pct"] = float(pose["translation_mean_pct"])
         out[f"{prefix}silhouette_iou"] = float(self.silhouette_iou.compute()["mean"])
         return out
 
-    def test_results(self) -> dict:
-        """Everything the test epoch measured, as plain Python (for metrics.json)."""
+    def _compute_results(self) -> dict:
+        """Everything the test epoch measured, as plain Python (for metrics.json). torchmetrics returns
+        1-element tensors as 0-d, so per-category entries are reshaped to (C,) / (C, T): one category is a
+        common setup (one model per class)."""
+        C = len(self.categories)
 
-        def per_cat(values) -> dict[str, float | None]:
-            return {c: (None if torch.isnan(v) else round(float(v), 4)) for c, v in zip(self.categories, values)}
+        def per_cat(values: Tensor) -> dict[str, float | None]:
+            return {c: (None if torch.isnan(v) else round(float(v), 4))
+                    for c, v in zip(self.categories, values.reshape(C))}
 
         result: dict = {"thresholds": list(self.thresholds)}
         for name, metric in (("iou_before", self.iou_coarse), ("iou_after", self.iou_refined)):
             if not metric.update_count:
                 continue
             r = metric.compute()
-            result[name] = {f"{t:.1f}": {"per_category": per_cat(r["per_category"][:, i]),
-                                         "mean": round(float(r["mean"][i]), 4)}
+            per_category, mean = r["per_category"].reshape(C, -1), r["mean"].reshape(-1)
+            result[name] = {f"{t:.1f}": {"per_category": per_cat(per_category[:, i]),
+                                         "mean": round(float(mean[i]), 4)}
                             for i, t in enumerate(self.thresholds)}
         sil = self.silhouette_iou.compute()
         result["silhouette_iou"] = {"per_category": per_cat(sil["per_category"]), "mean": round(float(sil["mean"]), 4)}
         pose = self.pose_error.compute()
-        result["pose"] = {k: (round(float(v), 4) if v.dim() == 0 else per_cat(v)) for k, v in pose.items()}
+        result["pose"] = {k: (per_cat(v) if k.endswith("_per_category") or k == "count" else round(float(v), 4))
+                          for k, v in pose.items()}
         return result
 
     # ----------------------------------------------------------------------------- visualisation
@@ -209,12 +244,26 @@ class ReconstructionModule(L.LightningModule):
 
     # ----------------------------------------------------------------------------- helpers
     def check_finite(self, losses: dict[str, Tensor]) -> None:
-        """Stop with the stage, step and loss term named when a loss is not finite (never checkpoint NaN)."""
-        for name, value in losses.items():
-            if not torch.isfinite(value.detach()).all():
-                raise FloatingPointError(
-                    f"stage '{self.stage_name}': loss term '{name}' is {float(value)} at step {self.global_step}; "
-                    "lower the learning rate (training.<stage>.module.lr) or check the data")
+        """Stop with the stage, step and loss term named when a loss is not finite (never checkpoint NaN).
+
+        One device sync per step for all terms. Under DDP the count of non-finite terms is summed over the
+        ranks, so every rank stops together (a rank that raised alone would leave the others waiting in the
+        next collective until the NCCL timeout)."""
+        values = torch.stack([v.detach().float().reshape(()) for v in losses.values()])
+        bad = (~torch.isfinite(values)).sum()
+        trainer = self._trainer
+        if trainer is not None and trainer.world_size > 1:
+            local_bad = bad.clone()
+            bad = trainer.strategy.reduce(bad, reduce_op="sum")
+            if not bool(local_bad) and bool(bad):
+                raise FloatingPointError(f"stage '{self.stage_name}': a loss was not finite on another rank at "
+                                         f"step {self.global_step}; see that rank's message")
+        if bool(bad):
+            name, value = next((n, v) for n, v in zip(losses, values) if not torch.isfinite(v))
+            where = f" on rank {trainer.global_rank}" if trainer is not None and trainer.world_size > 1 else ""
+            raise FloatingPointError(
+                f"stage '{self.stage_name}': loss term '{name}' is {float(value)} at step {self.global_step}{where}; "
+                "lower the learning rate (training.<stage>.module.lr) or check the data")
 
     def log_losses(self, losses: dict[str, Tensor]) -> None:
         self.log_dict({f"train/{k}": v.detach() for k, v in losses.items()}, prog_bar=False)
