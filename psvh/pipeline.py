@@ -9,8 +9,6 @@ stage is done) and ``config.yaml``; every checkpoint also carries the resolved c
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
 import hashlib
 import json
 import logging
@@ -25,6 +23,7 @@ from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
+from psvh.coordination import stage_lock
 from psvh.io import atomic_write_text as _atomic_write_text
 
 log = logging.getLogger("psvh")
@@ -44,26 +43,6 @@ def atomic_write_text(path, text: str) -> None:
     """Atomic write on global rank 0 only: DDP ranks run the same pipeline but never write."""
     if is_rank_zero():
         _atomic_write_text(path, text)
-
-
-@contextlib.contextmanager
-def stage_lock(folder: Path):
-    """Exclusive lock on a stage folder, so parallel sweep jobs (joblib launcher) that share a stage train
-    it once: the others wait, then find its final checkpoint. Only rank 0 locks (ranks move in step)."""
-    if not is_rank_zero():
-        yield
-        return
-    folder.mkdir(parents=True, exist_ok=True)
-    with open(folder / ".lock", "w") as fh:
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            log.info("%s is being trained by another job; waiting for it", folder.name)
-            fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 class ConfigError(RuntimeError):
