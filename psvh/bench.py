@@ -11,6 +11,10 @@ Measured in one process, so every figure is comparable with the matmul reference
 * data generation views/s and data-loader images/s against what training consumes;
 * peak RSS.
 
+``torch.backends.cudnn.benchmark`` is set as training sets it: from the ``benchmark`` field of the composed
+trainer config (``trainer=gpu`` on CUDA, ``trainer=cpu`` otherwise), with Lightning's rule for ``null`` (keep
+torch's current value; ``deterministic: true`` turns it off). The report and the table say which it was.
+
 Writes ``outputs/bench/latest.json`` (atomically) and prints a table.
 """
 
@@ -71,6 +75,39 @@ def matmul_gflops(device: torch.device, dtype: torch.dtype, n: int = 4096) -> fl
     a = torch.randn(n, n, device=device, dtype=dtype)
     b = torch.randn(n, n, device=device, dtype=dtype)
     return 2 * n**3 / _timeit(lambda: a @ b, device, repeat=10 if device.type == "cpu" else 30) / 1e9
+
+
+def compose_config(*overrides: str, output_root: str | Path | None = None):
+    """The real psvh config (conf/) composed outside a Hydra app, as ``python -m psvh.run`` would compose it.
+
+    ``paths.output_dir`` interpolates ``${hydra:runtime.output_dir}``, so it is set here (under
+    ``output_root``, a temporary folder when None).
+    """
+    from hydra import compose, initialize_config_dir
+
+    import psvh.run  # noqa: F401  registers the psvh_cpu_precision resolver
+
+    root = Path(output_root) if output_root is not None else Path(tempfile.gettempdir()) / "psvh-compose"
+    paths = [f"paths.output_root={root}", f"paths.output_dir={root / 'run'}"]
+    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
+        return compose("config", overrides=[*paths, *overrides])
+
+
+def training_cudnn_benchmark(device: torch.device, *overrides: str) -> tuple[bool, str]:
+    """The ``torch.backends.cudnn.benchmark`` value a training run on ``device`` uses, and where it comes from.
+
+    Read from the composed trainer config's ``benchmark`` field (``trainer=gpu`` for CUDA, else the default
+    trainer) with Lightning's rule: ``null`` keeps torch's current value, and ``deterministic: true`` makes
+    ``null`` mean False.
+    """
+    trainer = "trainer=gpu" if device.type == "cuda" else "trainer=cpu"
+    cfg = compose_config(trainer, *overrides)
+    value = cfg.trainer.get("benchmark")
+    source = f"{trainer} benchmark: {value}"
+    if value is None:
+        value = False if cfg.trainer.get("deterministic") else bool(torch.backends.cudnn.benchmark)
+        source += f" (Lightning keeps torch's value: {value})"
+    return bool(value), source
 
 
 def build_model(preset: str, device: torch.device, channels_last: bool = True):
@@ -172,7 +209,6 @@ def bench_hull_share(device: torch.device, dtype, repeat: int) -> dict:
 def bench_training_and_data(device: torch.device, steps: int) -> dict:
     """Images/s of each stage's real training loop, the loader alone, and data generation."""
     import lightning as L
-    from hydra import compose, initialize_config_dir
 
     from psvh.data.generate import generate_dataset
     from psvh.pipeline import build_module
@@ -183,12 +219,9 @@ def bench_training_and_data(device: torch.device, steps: int) -> dict:
         start = time.perf_counter()
         generate_dataset(root, models_per_category=4, seed=0, workers=2, progress=False)
         out["generation_views_per_s"] = round(16 * 24 / (time.perf_counter() - start), 1)
-        overrides = ["+stage=finetune", f"data.root={root}", f"paths.output_root={tmp}/out",
-                     f"paths.output_dir={tmp}/out/run", "data.generate=null", "logger=none", "callbacks=none"]
-        if device.type == "cuda":
-            overrides.append("trainer=gpu")
-        with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
-            cfg = compose("config", overrides=overrides)
+        overrides = ["+stage=finetune", f"data.root={root}", "data.generate=null", "logger=none", "callbacks=none",
+                     "trainer=gpu" if device.type == "cuda" else "trainer=cpu"]
+        cfg = compose_config(*overrides, output_root=f"{tmp}/out")
         dm = instantiate(cfg.data)
         dm.setup()
         loader = dm.train_dataloader()
@@ -237,11 +270,14 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     use_bf16 = device.type == "cuda" or cpu_precision() == "bf16-mixed"
     dtype = torch.bfloat16 if use_bf16 else None
-    torch.backends.cudnn.benchmark = True
+    # as training has it, so that the bench does not overstate training speed (issue 12, item 10)
+    cudnn_benchmark, cudnn_source = training_cudnn_benchmark(device)
+    torch.backends.cudnn.benchmark = cudnn_benchmark
     repeat = 2 if args.quick else 5
     report: dict = {"device": str(device), "machine": platform.processor() or platform.machine(),
                     "threads": torch.get_num_threads(), "autocast": "bfloat16" if use_bf16 else "float32",
-                    "torch": torch.__version__, "batch": BATCH}
+                    "torch": torch.__version__, "batch": BATCH,
+                    "cudnn_benchmark": cudnn_benchmark, "cudnn_benchmark_source": cudnn_source}
     if device.type == "cuda":
         report["gpu"] = torch.cuda.get_device_name()
     limit = matmul_gflops(device, torch.bfloat16 if use_bf16 else torch.float32)
@@ -260,7 +296,9 @@ def main(argv: list[str] | None = None) -> int:
 
 def format_report(r: dict) -> str:
     lines = [f"device {r['device']} ({r.get('gpu', r['machine'])}), {r['threads']} threads, {r['autocast']}",
-             f"matmul 4096³: {r['matmul_gflops_per_s']:.0f} GFLOP/s (the limit below is relative to this)", "",
+             f"matmul 4096³: {r['matmul_gflops_per_s']:.0f} GFLOP/s (the limit below is relative to this)",
+             f"cudnn.benchmark {r.get('cudnn_benchmark')}: as in training ({r.get('cudnn_benchmark_source', '?')})",
+             "",
              "mode: eager_nchw = eager, NCHW weights; eager = eager, channels-last (the default); "
              "compiled = torch.compile, frozen", "",
              f"{'preset':<8}{'mode':<12}{'ms/img':>10}{'GFLOPs/img':>12}{'GFLOP/s':>10}{'÷ matmul':>10}"]

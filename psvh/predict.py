@@ -34,7 +34,8 @@ Outputs per image ``NAME`` (file stem made path-safe, ``_2``, ``_3`` ... for rep
 ``NAME_voxels.npy``     float32 (32, 32, 32) V⁺ probabilities indexed [x, y, z]
 ``NAME_silhouette.png`` S-Net probability, 8-bit grey 128²
 ``NAME_pose.json``      Euler angles (deg), 6-D pose, R, t (grid units), K, crop box
-``predictions.rrd``     Rerun recording of all images (``rerun predictions.rrd``)
+``predictions.rrd``     Rerun recording of all images (``rerun predictions.rrd``); skipped, with a warning,
+                        where rerun-sdk is not installed (e.g. a GPU node that only has torch)
 
 Frames, voxel axes and the pose convention are those of :mod:`psvh.geometry` (``X = R q + t``).
 """
@@ -56,8 +57,6 @@ import numpy as np
 import torch
 from PIL import Image, ImageOps
 
-from psvh.callbacks.rerun_entities import (SILHOUETTE_RGB, camera, grid_frame, silhouette_overlay, to_uint8,
-                                           voxel_points)
 from psvh.data.binvox import write_binvox
 from psvh.geometry import crop_intrinsics, intrinsics_matrix, pose_to_rt, r2n2_intrinsics, resize_intrinsics
 from psvh.io import atomic_write_bytes, atomic_write_text
@@ -161,6 +160,12 @@ def load_image(path: str | os.PathLike, bbox: tuple[int, int, int, int] | None =
 
 
 # ------------------------------------------------------------------------------------------------ outputs
+def to_uint8(x: np.ndarray) -> np.ndarray:
+    """Values in [0, 1] (clipped) → uint8, rounded (as :func:`psvh.callbacks.rerun_entities.to_uint8`, which
+    cannot be imported without rerun-sdk)."""
+    return (np.clip(x, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+
+
 def probabilities_to_mesh(probs: np.ndarray, threshold: float = 0.4):
     """Closed surface of ``probs`` (D, D, D) [x, y, z] at ``threshold`` as a trimesh in the unit-grid frame
     (voxel [i, j, k] centre at ``(i + 0.5)/D − 0.5``), outward normals; ``None`` when nothing reaches it."""
@@ -211,7 +216,7 @@ class RrdWriter:
     threshold as Points3D), ``mesh`` (Mesh3D). Written to a temp file, renamed on :meth:`close`."""
 
     def __init__(self, path: Path, threshold: float):
-        import rerun as rr
+        import rerun as rr  # imported here, not at module level: predict runs without rerun-sdk (no .rrd)
 
         self.rr, self.path, self.threshold = rr, path, threshold
         self.tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
@@ -220,6 +225,8 @@ class RrdWriter:
 
     def log(self, name: str, image: np.ndarray, silhouette: np.ndarray, probs: np.ndarray, mesh,
             K: np.ndarray, R: np.ndarray, t: np.ndarray) -> None:
+        from psvh.callbacks.rerun_entities import SILHOUETTE_RGB, camera, grid_frame, silhouette_overlay, voxel_points
+
         rr, rec, root = self.rr, self.rec, f"predictions/{name}"
         grid_frame(rec, root)
         for part in camera(K, R, t, image.shape[1], image.shape[0]):
@@ -273,7 +280,8 @@ def predict_images(paths: list[str | os.PathLike], module, out_dir: str | os.Pat
                    device: str | torch.device = "cpu", progress: bool | None = None) -> dict:
     """Reconstruct every image in ``paths`` with ``module`` (a :class:`psvh.stages.ReconstructionModule`)
     into ``out_dir``. Returns ``{"written": {name: {"source", "faces", "voxels"}}, "failed": {path: reason},
-    "rrd": path}``; an unreadable image is reported in ``failed`` and the others are still done."""
+    "rrd": path, or None without rerun-sdk}``; an unreadable image is reported in ``failed`` and the others
+    are still done."""
     if batch_size < 1:
         raise ValueError(f"batch_size must be ≥ 1, got {batch_size}")
     paths = [Path(p) for p in paths]
@@ -284,7 +292,13 @@ def predict_images(paths: list[str | os.PathLike], module, out_dir: str | os.Pat
     hull_source = "predicted" if module.test_hull == "gt" else module.test_hull
     names = safe_names(paths)
     result: dict = {"written": {}, "failed": {}, "rrd": str(out_dir / "predictions.rrd")}
-    rrd = RrdWriter(out_dir / "predictions.rrd", threshold)
+    try:
+        rrd = RrdWriter(out_dir / "predictions.rrd", threshold)
+    except ModuleNotFoundError as exc:  # a GPU node with torch alone: the reconstructions still get written
+        if (exc.name or "").split(".")[0] != "rerun":
+            raise
+        warnings.warn("rerun-sdk is not installed: no predictions.rrd (pip install rerun-sdk for it)", stacklevel=2)
+        rrd, result["rrd"] = None, None
     from tqdm import tqdm
 
     bar = tqdm(total=len(paths), unit="image", desc="psvh predict", file=sys.stderr,
@@ -316,14 +330,16 @@ def predict_images(paths: list[str | os.PathLike], module, out_dir: str | os.Pat
             for n, (path, name, prep) in enumerate(chunk):
                 mesh, voxels = write_outputs(out_dir, name, prep, probs[n], sil[n], pose[n], R[n], t[n],
                                              threshold, path)
-                rrd.log(name, prep.image.permute(1, 2, 0).numpy(), sil[n], probs[n], mesh, prep.K.numpy(),
-                        R[n], t[n])
+                if rrd is not None:
+                    rrd.log(name, prep.image.permute(1, 2, 0).numpy(), sil[n], probs[n], mesh, prep.K.numpy(),
+                            R[n], t[n])
                 result["written"][name] = {"source": str(path), "faces": 0 if mesh is None else len(mesh.faces),
                                            "voxels": voxels}
                 bar.update(1)
     finally:
         bar.close()
-        rrd.close()
+        if rrd is not None:
+            rrd.close()
     return result
 
 
@@ -418,6 +434,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     device = ("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device
+    if torch.device(device).type == "cuda" and not torch.cuda.is_available():
+        print(f"error: --device {device} but this torch ({torch.__version__}) sees no CUDA device; use --device cpu",
+              file=sys.stderr)
+        return 2
     out_dir = args.out or output_root() / "predictions" / time.strftime("%Y-%m-%d_%H-%M-%S")
     paths = expand_inputs(args.images)
     if not paths:
@@ -431,7 +451,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {name}: {info['faces']} faces, {info['voxels']} voxels ≥ {args.threshold}  ({info['source']})")
     print(f"wrote {len(result['written'])} of {len(paths)} reconstructions to {out_dir} in "
           f"{time.perf_counter() - started:.1f} s (per image: .obj .binvox _voxels.npy _silhouette.png "
-          f"_pose.json; all: predictions.rrd)")
+          f"_pose.json; all: {'predictions.rrd' if result['rrd'] else 'no .rrd, rerun-sdk absent'})")
     if result["failed"]:
         print(f"{len(result['failed'])} failed: " + ", ".join(result["failed"]), file=sys.stderr)
         return 1
