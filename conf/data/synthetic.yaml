@@ -9,13 +9,19 @@ generate:
   workers: 2
 batch_size: 32
 eval_batch_size: 64
-num_workers: 0          # the in-memory index makes items cheap; workers would compete for the 2 cores
+# auto: 0 (in-process; items are cheap slices of the cache) on machines with <= 4 CPU cores such as a 2-core
+# laptop; else (cores / local ranks) - 1, capped at 8. An int overrides it. Memory is pinned on CUDA.
+num_workers: auto
 image_size: 128
 crop_shift: 0           # > 0: random crop shift in training (pixels), updates t_u, t_v
 background_prob: 0.5    # paper: half of the training images on natural-image crops
 backgrounds_dir: null   # null = photos bundled with scikit-image; or a folder (e.g. SUN397)
 test_background: clean  # clean | images (paper Table 2)
 test_split: test        # test | val | all
+splits: protocol        # protocol: 3D-R2N2 split (or ROOT/split.json) | all: every model in train, val and
+                        # test (one model per category samples); warns: such results are not held out
+cache_dir: ${paths.cache_dir}  # memory-mapped rendering cache (CACHE_DIR/views/<key>), built once by rank 0
+                               # and shared by all ranks; null = decode into memory in every process
 views: null
 max_models_per_category: null
 on_bad_file: error      # error: stop before training listing every bad path; skip: leave out and count

@@ -1,6 +1,11 @@
 """LightningDataModule over any R2N2 tree — the embedded synthetic one (generated on first use) or a user's
 ShapeNet download. Splits follow 3D-R2N2 (first 80 % of each category's sorted ids train, the rest test;
 validation = a slice of train), read from ``ROOT/split.json`` when the tree has one.
+
+Renderings are decoded once into a memory-mapped cache (:mod:`psvh.data.view_cache`) that every rank and
+loader worker shares; ``cache_dir=None`` keeps the former in-memory index per process. Under DDP the train
+loader is sharded by Lightning; val and test use an ``UnrepeatedDistributedSampler`` so every image is
+evaluated exactly once (shards may differ in length by one).
 """
 
 from __future__ import annotations
@@ -8,19 +13,38 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import os
 from pathlib import Path
 
 import lightning as L
+from lightning.pytorch.accelerators import CUDAAccelerator
+from lightning.pytorch.overrides.distributed import UnrepeatedDistributedSampler
+from lightning.pytorch.utilities.rank_zero import rank_zero_only
 from torch.utils.data import DataLoader
 
 from psvh.data.backgrounds import load_backgrounds
-from psvh.data.dataset import BadDataError, ModelIndex, R2N2Views, build_index
+from psvh.data.dataset import BadDataError, EpochShuffleSampler, ModelIndex, R2N2Views, build_index
+from psvh.data.view_cache import cached_index
 from psvh.data.r2n2 import CATEGORY_TO_SYNSET, SYNSETS, ModelRecord, Problem, R2N2Error, scan_tree
 
 log = logging.getLogger(__name__)
 
 SPLITS = ("train", "val", "test")
 _INDEX_CACHE: dict[tuple, tuple[ModelIndex, list[Problem]]] = {}  # shared by the stages of one process
+
+
+def resolve_num_workers(num_workers: int | str, local_world_size: int = 1, cpus: int | None = None) -> int:
+    """``"auto"``: 0 (in-process loading) on machines with ≤ 4 CPU cores, else the cores per local rank
+    minus one for the training process, capped at 8; an int is used as given."""
+    if num_workers != "auto":
+        if isinstance(num_workers, str) and not num_workers.isdigit():
+            raise ValueError(f"data.num_workers must be 'auto' or an int >= 0, got {num_workers!r}")
+        return int(num_workers)
+    if cpus is None:
+        cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if cpus <= 4:
+        return 0
+    return max(1, min(8, cpus // max(1, local_world_size) - 1))
 
 
 def protocol_split(records: list[ModelRecord], train_fraction: float = 0.8,
@@ -50,7 +74,9 @@ class R2N2DataModule(L.LightningDataModule):
         categories: category names or synsets, in the order of the category ids.
         generate: when set (a mapping of :func:`psvh.data.generate.generate_dataset` arguments), the tree is
             generated into ``root`` if incomplete (resumable; a no-op when complete).
-        batch_size, num_workers: loader settings. eval_batch_size defaults to batch_size.
+        batch_size: training batch. eval_batch_size defaults to batch_size.
+        num_workers: loader worker processes, or ``"auto"`` (:func:`resolve_num_workers`). Memory is pinned
+            when the trainer's accelerator is CUDA.
         image_size: network input (128); renderings are centre-cropped to it.
         crop_shift: max random crop shift in training (pixels; updates t_u, t_v).
         background_prob: fraction of training images on natural-image crops (paper: 0.5).
@@ -58,6 +84,11 @@ class R2N2DataModule(L.LightningDataModule):
         test_background: ``clean`` or ``images`` (natural-image crops, fixed per item; paper Table 2).
         test_split: which split ``test_dataloader`` serves: ``test``, ``val`` or ``all`` (every model, e.g.
             for a handful of real models).
+        splits: ``protocol`` (the 3D-R2N2 split, or ``ROOT/split.json``) or ``all``: every model in train,
+            val and test, for samples with one model per category; such results are not held out (a
+            warning says so and ``protocol()`` records it).
+        cache_dir: folder of the memory-mapped rendering cache built once by global rank 0 and shared by all
+            ranks (:mod:`psvh.data.view_cache`); None = decode into memory in every process.
         views: views per model to use (None = all listed).
         max_models_per_category: cap per split and category (None = all), for quick runs.
         on_bad_file: ``error`` (stop before training, listing every bad path) or ``skip`` (leave out, count).
@@ -65,10 +96,11 @@ class R2N2DataModule(L.LightningDataModule):
     """
 
     def __init__(self, root: str, categories: list[str], generate: dict | None = None, batch_size: int = 32,
-                 eval_batch_size: int | None = None, num_workers: int = 0, image_size: int = 128,
+                 eval_batch_size: int | None = None, num_workers: int | str = "auto", image_size: int = 128,
                  crop_shift: int = 0, background_prob: float = 0.5, backgrounds_dir: str | None = None,
                  test_background: str = "clean", test_split: str = "test", views: int | None = None,
-                 max_models_per_category: int | None = None, on_bad_file: str = "error", seed: int = 0):
+                 max_models_per_category: int | None = None, on_bad_file: str = "error", seed: int = 0,
+                 splits: str = "protocol", cache_dir: str | None = None):
         super().__init__()
         self.root = Path(root)
         self.synsets = [CATEGORY_TO_SYNSET.get(c, c) for c in categories]
@@ -78,6 +110,7 @@ class R2N2DataModule(L.LightningDataModule):
         self.category_names = [SYNSETS[s] for s in self.synsets]
         self.generate = dict(generate) if generate else None
         self.batch_size, self.num_workers = batch_size, num_workers
+        resolve_num_workers(num_workers)  # check it now
         self.eval_batch_size = eval_batch_size or batch_size
         self.image_size, self.crop_shift, self.background_prob = image_size, crop_shift, background_prob
         self.backgrounds_dir = backgrounds_dir
@@ -86,6 +119,10 @@ class R2N2DataModule(L.LightningDataModule):
         if test_split not in ("test", "val", "all"):
             raise ValueError(f"data.test_split must be 'test', 'val' or 'all', got {test_split!r}")
         self.test_background, self.test_split = test_background, test_split
+        if splits not in ("protocol", "all"):
+            raise ValueError(f"data.splits must be 'protocol' or 'all', got {splits!r}")
+        self.splits = splits
+        self.cache_dir = Path(cache_dir) if cache_dir is not None else None
         self.views, self.max_models = views, max_models_per_category
         self.on_bad_file, self.seed = on_bad_file, seed
         self.datasets: dict[str, R2N2Views] = {}
@@ -106,6 +143,13 @@ class R2N2DataModule(L.LightningDataModule):
                             "ShapeNetRendering/ and ShapeNetVox32/ (or use data=synthetic)")
 
     def _load_split(self, records: list[ModelRecord]) -> dict:
+        if self.splits == "all":
+            log.warning("data.splits=all: every model is in train, val and test, so the results are NOT held "
+                        "out (a smoke test of the pipeline on a handful of models, not a benchmark)")
+            every: dict[str, list[str]] = {}
+            for r in records:
+                every.setdefault(r.synset, []).append(r.model)
+            return {s: {k: sorted(v) for k, v in every.items()} for s in SPLITS}
         split_file = self.root / "split.json"
         if split_file.is_file():
             try:
@@ -153,10 +197,10 @@ class R2N2DataModule(L.LightningDataModule):
             if not chosen:
                 raise R2N2Error(f"{self.root}: split '{split_name}' has no models for {self.category_names}")
             key = (str(self.root.resolve()), tuple((r.synset, r.model) for r in chosen), self.views,
-                   self.on_bad_file)
+                   tuple(category_of[r.synset] for r in chosen), str(self.cache_dir))
             if key not in _INDEX_CACHE:
-                # always collect every bad file first, so that one message lists them all
-                _INDEX_CACHE[key] = build_index(chosen, category_of, self.views, "skip")
+                # always collect every bad file first ("skip"), so that one message lists them all
+                _INDEX_CACHE[key] = self._index(chosen, category_of)
             index, bad = _INDEX_CACHE[key]
             self.problems += bad
             if index is None:
@@ -179,15 +223,42 @@ class R2N2DataModule(L.LightningDataModule):
         for name, ds in self.datasets.items():
             log.info("%s: %d models × %d views", name, len(ds.index), ds.index.views)
 
+    def _index(self, chosen: list[ModelRecord], category_of: dict[str, int]) -> tuple[ModelIndex | None, list]:
+        threads = max(2, min(8, os.cpu_count() or 2))  # PNG decoding threads
+        if self.cache_dir is None:
+            return build_index(chosen, category_of, self.views, "skip", workers=threads)
+        # the global rank before any process group exists (Lightning reads RANK / LOCAL_RANK / SLURM_PROCID)
+        rank = int(getattr(rank_zero_only, "rank", 0) or 0)
+        return cached_index(self.root, chosen, category_of, self.views, self.cache_dir, rank=rank, workers=threads)
+
     @property
     def skipped_count(self) -> int:
         return len({p.path for p in self.problems})
 
     # ------------------------------------------------------------------ loaders
+    def _world(self) -> tuple[int, int, int]:
+        """(world size, global rank, local world size) of the attached trainer, else of this process alone."""
+        trainer = self.trainer
+        if trainer is None:
+            return 1, 0, int(os.environ.get("LOCAL_WORLD_SIZE", 1))
+        return int(trainer.world_size), int(trainer.global_rank), int(trainer.num_devices)
+
     def _loader(self, name: str, shuffle: bool) -> DataLoader:
-        return DataLoader(self.datasets[name], batch_size=self.batch_size if shuffle else self.eval_batch_size,
-                          shuffle=shuffle, num_workers=self.num_workers, drop_last=shuffle,
-                          persistent_workers=self.num_workers > 0, pin_memory=False)
+        dataset = self.datasets[name]
+        world, rank, local_world = self._world()
+        if shuffle:  # Lightning shards this sampler under DDP and calls its set_epoch every epoch
+            sampler = EpochShuffleSampler(len(dataset), seed=self.seed)
+        elif world > 1:  # unpadded shards: every image evaluated exactly once (Lightning leaves these alone)
+            if len(dataset) < world:
+                raise ValueError(f"{name} split has {len(dataset)} image(s), fewer than the {world} ranks")
+            sampler = UnrepeatedDistributedSampler(dataset, num_replicas=world, rank=rank, shuffle=False)
+        else:
+            sampler = None
+        workers = resolve_num_workers(self.num_workers, local_world)
+        pin = self.trainer is not None and isinstance(self.trainer.accelerator, CUDAAccelerator)
+        return DataLoader(dataset, batch_size=self.batch_size if shuffle else self.eval_batch_size,
+                          sampler=sampler, num_workers=workers, drop_last=shuffle,
+                          persistent_workers=workers > 0, pin_memory=pin)
 
     def train_dataloader(self) -> DataLoader:
         return self._loader("train", shuffle=True)
@@ -204,6 +275,6 @@ class R2N2DataModule(L.LightningDataModule):
         return {"dataset_root": str(self.root), "categories": self.category_names, "test_split": self.test_split,
                 "split_sha256_12": self.split_hash(), "test_objects": len(test.index),
                 "views_per_model": test.index.views, "test_images": len(test),
-                "test_background": self.test_background, "image_size": self.image_size,
+                "test_background": self.test_background, "image_size": self.image_size, "splits": self.splits,
                 "skipped_bad_files": self.skipped_count}
 

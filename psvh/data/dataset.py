@@ -1,7 +1,8 @@
-"""An in-memory index of R2N2 models and the per-view dataset the stages train on.
+"""An index of R2N2 models and the per-view dataset the stages train on.
 
-Everything is read and validated **once** (:func:`build_index`); ``__getitem__`` only crops, blends and
-converts arrays — no file parsing in the training loop.
+Everything is read and validated **once** — into memory (:func:`build_index`) or into a memory-mapped cache
+shared by all ranks (:func:`psvh.data.view_cache.cached_index`, the data module's default); ``__getitem__``
+only crops, blends and converts arrays — no file parsing in the training loop.
 
 Item layout (one view; frames and units in :mod:`psvh.geometry`):
 
@@ -11,17 +12,22 @@ Item layout (one view; frames and units in :mod:`psvh.geometry`):
 * ``voxels``: float32 (1, 32, 32, 32) in {0, 1}, indexed [x, y, z] of the unit grid;
 * ``pose``: float32 (6,) GT pose in grid units for this crop; ``K``: float32 (3, 3) of the crop;
 * ``category``: int64 index into the data module's category list; ``model_index``, ``view``: int64.
+
+Training augmentation depends on the epoch: :class:`EpochShuffleSampler` yields ``(epoch, item)`` pairs, so
+the epoch reaches the dataset inside each index, also in persistent loader workers that never see a
+``set_epoch`` call. Evaluation items (``deterministic=True``) ignore the epoch.
 """
 
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 import torch
-from torch.utils.data import Dataset
+from torch.utils.data import Dataset, Sampler
 
 from psvh.data.backgrounds import random_crop
 from psvh.data.doctor import load_model_views
@@ -42,12 +48,17 @@ class BadDataError(R2N2Error):
                          "(they are counted in metrics.json).")
 
 
+ARRAY_FIELDS = ("rgba", "voxels", "meta", "scale", "center", "category")  # also the cache's file names
+
+
 @dataclass
 class ModelIndex:
-    """All views of a list of models, in memory.
+    """All views of a list of models, in memory or memory-mapped from a cache folder.
 
     rgba: uint8 (M, V, 137, 137, 4); voxels: bool (M, 32, 32, 32) [x, y, z]; meta: float64 (M, V, 5);
     scale, center: float64 (M,) binvox grid side and centre; category: int64 (M,); names: 'synset/model'.
+    source: the cache folder holding ``<field>.npy`` for each array (None: in memory). A memory-mapped index
+    pickles as its folder only (DataLoader workers under spawn reopen the files; the data is never copied).
     """
 
     rgba: np.ndarray
@@ -57,6 +68,20 @@ class ModelIndex:
     center: np.ndarray
     category: np.ndarray
     names: list[str]
+    source: str | None = None
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        if self.source is not None:
+            for name in ARRAY_FIELDS:
+                state[name] = None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        if self.source is not None:
+            for name in ARRAY_FIELDS:
+                setattr(self, name, np.load(Path(self.source) / f"{name}.npy", mmap_mode="r"))
 
     @property
     def views(self) -> int:
@@ -109,6 +134,30 @@ def build_index(records: list[ModelRecord], category_of: dict[str, int], views: 
     return index, problems
 
 
+class EpochShuffleSampler(Sampler):
+    """A random permutation of ``range(n)`` per epoch, yielding ``(epoch, item)`` pairs.
+
+    The order is a function of ``(seed, epoch)`` only, so every DDP rank draws the same permutation (Lightning
+    wraps this sampler in a ``DistributedSamplerWrapper`` that shards it and forwards ``set_epoch``, which its
+    fit loop calls at each epoch start). The epoch travels inside the index to the dataset, in the main
+    process or in persistent workers alike.
+    """
+
+    def __init__(self, n: int, seed: int = 0):
+        self.n, self.seed, self.epoch = int(n), int(seed), 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __iter__(self):
+        g = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
+        epoch = self.epoch
+        return ((epoch, i) for i in torch.randperm(self.n, generator=g).tolist())
+
+
 class R2N2Views(Dataset):
     """Per-view dataset over a :class:`ModelIndex` (item layout in the module docstring).
 
@@ -119,6 +168,10 @@ class R2N2Views(Dataset):
     backgrounds: list of uint8 photos (required when background_prob > 0).
     seed: base seed; with ``deterministic=True`` (evaluation) each item's background is a fixed function of
         its index, so test sets with backgrounds are identical across runs.
+
+    An item index is an int (epoch ``self.epoch``, 0 unless :meth:`set_epoch` was called) or an
+    ``(epoch, item)`` pair from :class:`EpochShuffleSampler`; training crops and backgrounds are drawn from
+    ``(seed, epoch, item, torch.initial_seed())``.
     """
 
     def __init__(self, index: ModelIndex, image_size: int = 128, crop_shift: int = 0,
@@ -135,12 +188,11 @@ class R2N2Views(Dataset):
             raise ValueError(f"crop_shift {crop_shift} does not fit a {image_size}² crop of {full}² renderings")
         M, V = index.meta.shape[:2]
         K = crop_intrinsics(r2n2_intrinsics(full, torch.float64), self.offset, self.offset)
-        m = torch.from_numpy(index.meta.reshape(M * V, 5))
+        m = torch.from_numpy(np.array(index.meta, dtype=np.float64).reshape(M * V, 5))  # a copy: memmaps are read-only
         pose = r2n2_pose(m[:, 0], m[:, 1], m[:, 3], torch.from_numpy(np.repeat(index.scale, V)),
                          torch.from_numpy(np.repeat(index.center, V)), K.expand(M * V, 3, 3), m[:, 2])
         self.pose = pose.to(torch.float32).reshape(M, V, 6)
         self.K = K.to(torch.float32)
-        self.voxels = torch.from_numpy(index.voxels)
 
     def __len__(self) -> int:
         return len(self.index) * self.index.views
@@ -148,14 +200,15 @@ class R2N2Views(Dataset):
     def set_epoch(self, epoch: int) -> None:
         self.epoch = epoch
 
-    def _rng(self, item: int) -> np.random.Generator:
+    def _rng(self, item: int, epoch: int) -> np.random.Generator:
         if self.deterministic:
             return np.random.default_rng([self.seed, item])
-        return np.random.default_rng([self.seed, self.epoch, item, torch.initial_seed() % (2**31)])
+        return np.random.default_rng([self.seed, epoch, item, torch.initial_seed() % (2**31)])
 
-    def __getitem__(self, item: int) -> dict[str, torch.Tensor]:
-        m, v = divmod(int(item), self.index.views)
-        rng = self._rng(item)
+    def __getitem__(self, item: int | tuple[int, int]) -> dict[str, torch.Tensor]:
+        epoch, item = (int(item[0]), int(item[1])) if isinstance(item, (tuple, list)) else (self.epoch, int(item))
+        m, v = divmod(item, self.index.views)
+        rng = self._rng(item, epoch)
         dx = dy = 0
         if self.crop_shift:
             dx, dy = (int(x) for x in rng.integers(-self.crop_shift, self.crop_shift + 1, size=2))
@@ -173,7 +226,7 @@ class R2N2Views(Dataset):
         return {
             "image": torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1))),
             "silhouette": torch.from_numpy((rgba[..., 3] > 127).astype(np.float32))[None],
-            "voxels": self.voxels[m].to(torch.float32)[None],
+            "voxels": torch.from_numpy(self.index.voxels[m].astype(np.float32))[None],
             "pose": pose,
             "K": self.K,
             "category": torch.tensor(self.index.category[m], dtype=torch.int64),
