@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import torch
 
-from psvh.bench import bench_forward, build_model, fake_batch, format_report
+from psvh.bench import bench_forward, build_model, fake_batch, format_report, training_cudnn_benchmark
 
 
 def test_channels_last_model_gives_the_same_outputs():
@@ -39,6 +39,7 @@ def test_format_report_prints_every_row():
                **{m: {"ms_per_image": ms, "achieved_gflops_per_s": 100.0, "fraction_of_matmul": 0.1}
                   for m, ms in (("eager_nchw", 6.0), ("eager", 3.5), ("compiled", 3.0))}}
     report = {"device": "cpu", "machine": "x86_64", "threads": 2, "autocast": "bfloat16",
+              "cudnn_benchmark": False, "cudnn_benchmark_source": "trainer=cpu benchmark: False",
               "matmul_gflops_per_s": 1700.0, "forward": {"cpu": forward, "paper": forward},
               "psvh_layer": {"step_ms": 400.0, "hull_fwd_bwd_ms": 14.0, "hull_share_pct": 3.5},
               "training": {"train_coarse_images_per_s": 110, "train_refine_images_per_s": 150,
@@ -48,3 +49,22 @@ def test_format_report_prints_every_row():
     text = format_report(report)
     assert text.count("eager_nchw") >= 3 and text.count("compiled") >= 3  # legend + both presets
     assert "3.5 %" in text and "compile 14 s" in text and "10.7×" in text
+    assert "cudnn.benchmark False: as in training (trainer=cpu benchmark: False)" in text
+
+
+def test_cudnn_benchmark_is_the_training_setting():
+    """The bench takes cudnn.benchmark from the trainer config training composes (issue 12, item 10), not a
+    value of its own: it follows an override, and Lightning's rule for null."""
+    from psvh.bench import compose_config
+
+    for device, trainer in ((torch.device("cuda"), "trainer=gpu"), (torch.device("cpu"), "trainer=cpu")):
+        configured = compose_config(trainer).trainer.get("benchmark")
+        value, source = training_cudnn_benchmark(device)
+        assert source.startswith(trainer)
+        if configured is not None:
+            assert value is bool(configured)
+    cuda = torch.device("cuda")
+    assert training_cudnn_benchmark(cuda, "++trainer.benchmark=false")[0] is False
+    assert training_cudnn_benchmark(cuda, "++trainer.benchmark=true")[0] is True
+    value, source = training_cudnn_benchmark(cuda, "++trainer.benchmark=null", "++trainer.deterministic=true")
+    assert value is False and "Lightning keeps" in source
