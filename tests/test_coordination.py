@@ -3,7 +3,9 @@ multirun fix in psvh.run gives Lightning-spawned ranks this job's command, not t
 
 Jobs are simulated by forked processes, each with the rank variables and run token a launcher gives it and
 ``rank_zero_only.rank`` set from them as Lightning does on import; "training" sleeps, then rank 0 writes
-final.ckpt. Every process appends ``<job> <rank> <event> <time>`` lines to one event log."""
+final.ckpt, but only once rank 1 trains too (as ``fit`` cannot go on without every rank: a rank 0 left alone
+fails, which the tests see as a hang). Every process appends ``<job> <rank> <event> <time>`` lines to one
+event log."""
 
 from __future__ import annotations
 
@@ -41,6 +43,8 @@ def _rank(folder: Path, events: Path, job: str, rank: int, train_s: float) -> No
             record("reuse")
             return
         record("train")
+        if rank == 0:  # fit's process group: rank 0 cannot finish a stage its other ranks did not enter
+            _wait_for(events, (job, 1, "train"), timeout=5.0)
         time.sleep(train_s)
         if rank == 0:
             (folder / "final.ckpt").write_text(job)
