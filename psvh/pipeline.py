@@ -65,6 +65,11 @@ class AtomicCheckpointIO(TorchCheckpointIO):
         finally:
             tmp.unlink(missing_ok=True)
 
+    def load_checkpoint(self, path, map_location=None, weights_only=None):
+        """Always onto the CPU (as Lightning's default does): each rank's optimizer state then follows its
+        own parameters' device when loaded, instead of landing on the device it was saved from."""
+        return super().load_checkpoint(path, map_location="cpu", weights_only=weights_only)
+
 
 # ------------------------------------------------------------------------------------------- keys
 def _digest(obj) -> str:
@@ -74,8 +79,10 @@ def _digest(obj) -> str:
 def _data_identity(cfg: DictConfig) -> dict:
     """The data settings that change what a stage learns (not loader workers or test-time options)."""
     data = OmegaConf.to_container(cfg.data, resolve=True)
-    for k in ("num_workers", "eval_batch_size", "test_background", "test_split"):
+    for k in ("num_workers", "eval_batch_size", "test_background", "test_split", "cache_dir"):
         data.pop(k, None)
+    if data.get("splits") == "protocol":  # the default, as before the option existed: keys stay valid
+        data.pop("splits")
     data["root"] = str(Path(data["root"]).resolve())
     return data
 
@@ -104,11 +111,15 @@ def _world_size(cfg: DictConfig) -> int | str:
     return f"{devices}x{nodes}"
 
 
-def stage_key(cfg: DictConfig, stage: str) -> str:
-    """Hash of everything that determines ``stage``'s weights, including its upstream stage's key."""
+def stage_key(cfg: DictConfig, stage: str, legacy: bool = False) -> str:
+    """Hash of everything that determines ``stage``'s weights, including its upstream stage's key and the
+    Trainer's precision (bf16 and float32 runs never share a checkpoint). ``legacy=True``: the key as it was
+    before the precision entered it (see :func:`legacy_final_checkpoint`)."""
     model = OmegaConf.to_container(cfg.model, resolve=True)
     parts = {"stage": stage, "seed": cfg.seed,
              "training": OmegaConf.to_container(cfg.training[stage], resolve=True)}
+    if not legacy:
+        parts["precision"] = str(cfg.trainer.precision)
     world_size = _world_size(cfg)
     if world_size != 1:  # single-process keys (and the checkpoints stored under them) stay as they were
         parts["world_size"] = world_size
@@ -116,13 +127,25 @@ def stage_key(cfg: DictConfig, stage: str) -> str:
         parts.update(data=_data_identity(cfg), nets={k: model[k] for k in ("vnet", "snet", "pnet")})
     else:
         upstream = CHAIN[CHAIN.index(stage) - 1]
-        parts.update(upstream=stage_key(cfg, upstream), rnet=model["rnet"],
+        parts.update(upstream=stage_key(cfg, upstream, legacy), rnet=model["rnet"],
                      hull=OmegaConf.to_container(cfg.hull, resolve=True))
     return _digest(parts)
 
 
-def stage_dir(cfg: DictConfig, stage: str) -> Path:
-    return Path(cfg.paths.stages_dir).resolve() / f"{stage}-{stage_key(cfg, stage)}"
+def stage_dir(cfg: DictConfig, stage: str, legacy: bool = False) -> Path:
+    return Path(cfg.paths.stages_dir).resolve() / f"{stage}-{stage_key(cfg, stage, legacy)}"
+
+
+def legacy_final_checkpoint(cfg: DictConfig, stage: str) -> Path | None:
+    """A finished checkpoint stored under the key without the precision (written before the precision
+    entered the keys), reused only where its own config says it was trained in this run's precision: CPU
+    checkpoints of earlier versions stay valid, and a bf16 one is never taken for a float32 run."""
+    folder = stage_dir(cfg, stage, legacy=True)
+    final, config = folder / "final.ckpt", folder / "config.yaml"
+    if not (final.is_file() and config.is_file()):
+        return None
+    trained = OmegaConf.select(OmegaConf.load(config), "trainer.precision")
+    return final if str(trained) == str(cfg.trainer.precision) else None
 
 
 # ------------------------------------------------------------------------------------------- building
@@ -190,6 +213,10 @@ def build_trainer(cfg: DictConfig, stage: str, root: Path, max_steps: int | None
 def run_stage(cfg: DictConfig, stage: str, datamodule, upstream: Path | None) -> Path:
     """Train ``stage`` unless its final checkpoint exists; resume from ``last.ckpt`` if interrupted."""
     folder = stage_dir(cfg, stage)
+    legacy = None if (folder / "final.ckpt").is_file() else legacy_final_checkpoint(cfg, stage)
+    if legacy is not None:  # decided from files alone, so every rank decides the same
+        log.info("%s: reusing %s (same config and precision, stored under its pre-precision key)", stage, legacy)
+        return legacy
     with stage_lock(folder):
         return _run_stage_locked(cfg, stage, datamodule, upstream, folder)
 
@@ -229,9 +256,9 @@ def evaluate(cfg: DictConfig, stage: str, checkpoint: Path, datamodule, quiet: b
     module.uses_refiner = stage != "coarse"
     trainer = build_trainer(cfg, "eval", Path(cfg.paths.output_dir), quiet=quiet)
     trainer.test(module, datamodule=datamodule, verbose=False)
-    results = module.test_results()
-    results["per_sample"] = module.per_sample
-    return results
+    if module.results is None:
+        raise RuntimeError("the test epoch produced no results: ReconstructionModule.on_test_epoch_end did not run")
+    return dict(module.results, per_sample=module.per_sample)
 
 
 def coarse_reference(cfg: DictConfig, checkpoint: Path, datamodule) -> dict:
@@ -246,17 +273,16 @@ def coarse_reference(cfg: DictConfig, checkpoint: Path, datamodule) -> dict:
     return summary
 
 
-def write_per_sample(rows: list[dict], path: Path, azimuth_of) -> None:
+def write_per_sample(columns: dict[str, torch.Tensor], path: Path, azimuth_of) -> None:
+    """per_sample.csv: one row per test image (``columns``: name → (N,) tensor), plus its azimuth."""
     import csv
     import io
 
-    if not rows:
+    if not len(columns["view"]):
         return
-    columns = {k: torch.cat([r[k] for r in rows]) for k in rows[0]}
     buffer = io.StringIO()
     writer = csv.writer(buffer)
-    names = list(columns) + ["azimuth_deg"]
-    writer.writerow(names)
+    writer.writerow(list(columns) + ["azimuth_deg"])
     for i in range(len(columns["view"])):
         row = [columns[k][i].item() for k in columns]
         writer.writerow([round(v, 5) if isinstance(v, float) else v for v in row]

@@ -38,16 +38,29 @@ def test_two_process_ddp_trains_and_evaluates_like_one_process(tmp_path):
     ckpt = Path(metrics["checkpoints"]["coarse"])
     assert ckpt.is_file()
 
-    single = run(["+stage=eval", *SMOKE, f"stage.ckpt={ckpt}"], tmp_path, tmp_path / "eval_single")
+    # an odd number of test images (3 models x 5 views = 15) on 2 ranks: shards of 8 and 7, no padding
+    odd = ["data.categories=[car,chair,couch]", "data.views=5"]
+    single = run(["+stage=eval", *SMOKE, *odd, f"stage.ckpt={ckpt}"], tmp_path, tmp_path / "eval_single")
     assert single.returncode == 0, single.stderr[-3000:]
-    double = run(["+stage=eval", *SMOKE, *ddp, f"stage.ckpt={ckpt}"], tmp_path, tmp_path / "eval_ddp")
+    double = run(["+stage=eval", *SMOKE, *odd, *ddp, f"stage.ckpt={ckpt}"], tmp_path, tmp_path / "eval_ddp")
     assert double.returncode == 0, double.stderr[-3000:]
     one = json.loads((tmp_path / "eval_single" / "metrics.json").read_text())["test"]
     two = json.loads((tmp_path / "eval_ddp" / "metrics.json").read_text())["test"]
-    # 4 test models x 6 views = 24 images split evenly over 2 ranks: synced metrics equal one process's
-    # (bf16 kernels may round differently for other batch shapes, hence a small tolerance, not equality)
+    # synced metrics equal one process's (bf16 kernels may round differently for other batch shapes, hence a
+    # small tolerance, not equality); the padding duplicates of a DistributedSampler would shift them
     for key in ("iou_before", "silhouette_iou", "pose"):
         assert _close(two[key], one[key]), (key, two[key], one[key])
+    assert one["pose"]["count"] == two["pose"]["count"] == {"car": 5, "chair": 5, "couch": 5}
+    rows_one, rows_two = (_rows(tmp_path / name / "per_sample.csv") for name in ("eval_single", "eval_ddp"))
+    assert len(rows_two) == len(set(rows_two)) == 15, "every test image once, no padding duplicates"
+    assert set(rows_two) == set(rows_one)
+
+
+def _rows(path: Path) -> list[tuple[str, str]]:
+    lines = path.read_text().splitlines()
+    header = lines[0].split(",")
+    m, v = header.index("model_index"), header.index("view")
+    return [(cols[m], cols[v]) for cols in (line.split(",") for line in lines[1:])]
 
 
 def _close(a, b, tol: float = 5e-3) -> bool:

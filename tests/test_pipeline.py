@@ -165,6 +165,8 @@ def test_ablations_share_upstream_stages(chain, caplog):
     ("trainer.devices=2", {"coarse", "refine", "finetune"}),  # DDP: 2 × batch_size per step
     ("trainer.num_nodes=2", {"coarse", "refine", "finetune"}),
     ("trainer.devices=1", set()),
+    ("data.splits=all", {"coarse", "refine", "finetune"}),
+    ("data.cache_dir=null", set()),  # where decoded renderings are cached changes nothing learned
 ])
 def test_stage_keys_follow_what_determines_the_weights(chain, override, changed):
     cfg = chain.compose("+stage=finetune", override)
@@ -248,3 +250,27 @@ def test_killed_stage_resumes_from_last_checkpoint(chain, monkeypatch, caplog):
     assert _load(folder / "final.ckpt")["global_step"] == 2
     assert metrics["checkpoints"]["finetune"] == str(folder / "final.ckpt")
     assert _chain_files(chain) == chain.snapshot
+
+
+def test_precision_enters_every_stage_key(chain):
+    other = "32-true" if chain.cfg.trainer.precision == "bf16-mixed" else "bf16-mixed"
+    same = chain.compose("+stage=finetune", f"trainer.precision={chain.cfg.trainer.precision}")
+    cfg = chain.compose("+stage=finetune", f"trainer.precision={other}")
+    assert all(stage_key(cfg, s) != stage_key(chain.cfg, s) == stage_key(same, s) for s in CHAIN)
+
+
+@pytest.mark.parametrize("precision, reused", [("32-true", True), ("bf16-mixed", False)])
+def test_checkpoints_under_pre_precision_keys_are_reused_in_their_own_precision(chain, tmp_path, precision,
+                                                                                  reused):
+    """Checkpoints written before the precision entered the keys stay valid where their stored config says
+    they were trained in this run's precision, and only there."""
+    from psvh.pipeline import legacy_final_checkpoint, stage_dir
+
+    cfg = chain.compose("+stage=finetune", f"paths.stages_dir={tmp_path}", f"trainer.precision={precision}")
+    old = stage_dir(cfg, "coarse", legacy=True)
+    assert old != stage_dir(cfg, "coarse")
+    old.mkdir(parents=True)
+    (old / "final.ckpt").write_bytes(b"weights")
+    (old / "config.yaml").write_text("trainer:\n  precision: 32-true\n")
+    assert legacy_final_checkpoint(cfg, "coarse") == (old / "final.ckpt" if reused else None)
+    assert legacy_final_checkpoint(cfg, "refine") is None
