@@ -12,13 +12,15 @@ printed as a table:
 3. ``hull_devices``    the PSVH layer (:class:`psvh.hull.VisualHull`) on the device vs the CPU: H and dl/dS,
                        dl/dpose for both samplings × both pose gradients (and 8 samples per voxel), for a pose
                        well in front of the camera and one with voxels behind it; float64 and float32.
-4. ``paper_step``      ``model=paper`` training steps of each stage at batch 32 in bf16-mixed through a real
+4. ``paper_step``      ``model=paper`` training steps of each stage at batch 32 (``--quick``: 2) in bf16-mixed
+                       (CPU: the trainer's precision) through a real
                        Lightning Trainer: median step time after warm-up (forward, backward, optimiser; not
                        the loader), ``torch.cuda.max_memory_allocated``, and the GPU-hours of ``training=paper``
                        (:func:`schedule_gpu_hours`).
 5. ``predict``         ``python -m psvh.predict --device cuda`` on ``../shared/data/psvh_demo_inputs`` when
                        present, else on renderings of the smoke dataset, with 1's checkpoint.
-6. ``bench``           ``python -m psvh.bench --device cuda --quick``.
+6. ``bench``           ``python -m psvh.bench --device cuda --quick``, adding ``--no-compile`` when less than
+                       :data:`BENCH_COMPILE_S` of ``--budget-s`` (240 s) is left.
 
 Runs with the Python that has the CUDA torch (it never installs anything), with ``PYTHONPATH`` holding the
 repo, without rerun-sdk (``predict`` then writes no .rrd). trimesh is needed by every check that touches data
@@ -29,6 +31,11 @@ fetched here by ``tools/gpu_wheels.sh``; the command runs in the repo root)::
 
     python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .whl/*.whl && PYTHONPATH=/tmp/site:. make gpu-check GPU_PYTHON=python3
 
+Through this workplace's device tool (``run`` with ``carry=[".whl"]``; only files under ``$OUT`` come back, at
+most 8 and 2 folders down, so the report and logs are copied there and the checkpoints stay behind)::
+
+    python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .whl/*.whl && PYTHONPATH=/tmp/site:. make gpu-check GPU_PYTHON=python3 GPU_CHECK_ARGS="--out /tmp/gc"; rc=$?; cp /tmp/gc/report.json /tmp/gc/*.log $OUT/; exit $rc
+
 ``--device cpu --quick`` runs the same plumbing on a CPU (gloo instead of NCCL, paper step at batch 2,
 bench without torch.compile) as a dry run.
 """
@@ -38,6 +45,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
+import logging
 import os
 import platform
 import shutil
@@ -65,7 +73,12 @@ class Context:
     quick: bool
     out: Path
     metric_atol: float = 1e-3
+    budget_s: float = 240.0  # the whole check's target on one H100 (issue 12: ≤ 4 minutes once started)
     found: dict = field(default_factory=dict)
+    started: float = field(default_factory=time.perf_counter)
+
+    def left_s(self) -> float:
+        return self.budget_s - (time.perf_counter() - self.started)
 
     @property
     def root(self) -> Path:  # PSVH_OUTPUT_ROOT of every run here: stages, runs, dataset cache
@@ -128,18 +141,21 @@ def run_subprocess(args: list[str], ctx: Context, log_name: str, timeout_s: floa
     ``--out``/``log_name``. Returns (wall seconds, output); a non-zero exit or a timeout raises with the tail."""
     env = dict(os.environ, PSVH_OUTPUT_ROOT=str(ctx.root), PYTHONUNBUFFERED="1", HYDRA_FULL_ERROR="1")
     env["PYTHONPATH"] = os.pathsep.join([str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])])
+    log = ctx.out / log_name
     started = time.perf_counter()
-    try:
-        proc = subprocess.run([sys.executable, *args], cwd=REPO, env=env, capture_output=True, text=True,
-                              timeout=timeout_s)
-        output, rc = proc.stdout + proc.stderr, proc.returncode
-    except subprocess.TimeoutExpired as exc:
-        output, rc = f"{exc.stdout or ''}{exc.stderr or ''}\n(timed out after {timeout_s} s)", "timeout"
+    with open(log, "w") as fh:  # streamed, so that a killed check still leaves its log
+        fh.write(f"$ {sys.executable} {' '.join(args)}\n")
+        fh.flush()
+        try:
+            rc = subprocess.run([sys.executable, *args], cwd=REPO, env=env, stdout=fh, stderr=subprocess.STDOUT,
+                                timeout=timeout_s).returncode
+        except subprocess.TimeoutExpired:
+            rc = f"timeout ({timeout_s} s)"
     wall = time.perf_counter() - started
-    (ctx.out / log_name).write_text(f"$ python {' '.join(args)}\n{output}")
+    output = log.read_text(errors="replace")
     if rc != 0:
         tail = " | ".join(line for line in output.strip().splitlines()[-4:])
-        raise RuntimeError(f"exit {rc} after {wall:.0f} s (log: {ctx.out / log_name}): {tail[-600:]}")
+        raise RuntimeError(f"exit {rc} after {wall:.0f} s (log: {log}): {tail[-600:]}")
     return wall, output
 
 
@@ -333,11 +349,17 @@ def check_paper_step(ctx: Context) -> dict:
     from psvh.pipeline import build_module
 
     cuda = ctx.device.type == "cuda"
-    batch, warmup, steps = (32, 3, 5) if cuda else (2, 1, 2)
+    batch, warmup, steps = (2, 1, 2) if ctx.quick else (32, 3, 5)
     precision = ["trainer.precision=bf16-mixed"] if cuda else []  # CPU: the trainer's own (bf16 only with AMX)
-    cfg = compose_config("+stage=finetune", *SMOKE, "model=paper", "training=paper", ctx.trainer,
-                         f"data.batch_size={batch}", *precision, output_root=ctx.root)
+    logging.getLogger("lightning.pytorch").setLevel(logging.WARNING)  # no per-fit banners in the table
     schedule = compose_config("+stage=finetune", "training=paper", output_root=ctx.root)
+    # images per step: training.batch_size where the config has it (data.batch_size follows), else data's
+    sizes = [f"data.batch_size={batch}"] + (["training.batch_size=" + str(batch)] if "batch_size" in schedule.training
+                                           else [])
+    cfg = compose_config("+stage=finetune", *SMOKE, "model=paper", "training=paper", ctx.trainer, *sizes,
+                         *precision, output_root=ctx.root)
+    if int(cfg.data.batch_size) != batch:
+        raise RuntimeError(f"asked for batch {batch}, the composed config loads {cfg.data.batch_size} per step")
     dm = instantiate(cfg.data)
     dm.prepare_data()
     dm.setup()
@@ -373,7 +395,7 @@ def check_paper_step(ctx: Context) -> dict:
         del module, trainer
     max_steps = {s: int(schedule.training[s].max_steps) for s in STAGES}
     hours = schedule_gpu_hours(step_s, max_steps)
-    schedule_batch = int(schedule.data.batch_size)
+    schedule_batch = int(schedule.training.get("batch_size") or schedule.data.batch_size)
     return {"batch": batch, "precision": str(cfg.trainer.precision), "warmup_steps": warmup, "timed_steps": steps,
             "step_ms": {s: round(v * 1e3, 1) for s, v in step_s.items()}, "max_memory_allocated_gib": memory,
             "paper_max_steps": max_steps, "schedule_gpu_hours": hours["total_h"], "per_stage_h": hours["per_stage_h"],
@@ -419,14 +441,25 @@ def check_predict(ctx: Context) -> dict:
     return figures
 
 
+BENCH_COMPILE_S = 150.0  # what `bench --quick` needs with torch.compile of both presets (a guess: not yet timed)
+
+
 def check_bench(ctx: Context) -> dict:
+    """``python -m psvh.bench --device cuda --quick``; without torch.compile (``--no-compile``) when less than
+    :data:`BENCH_COMPILE_S` of the time budget is left, and always on a CPU (compiling on 2 cores takes minutes)."""
     _trimesh()  # its training part generates data
     out = ctx.out / "bench.json"
-    extra = ["--no-compile"] if ctx.device.type == "cpu" else []  # compiling on 2 shared cores takes minutes
+    left = ctx.left_s()
+    compile_ = ctx.device.type == "cuda" and left >= BENCH_COMPILE_S
+    extra = [] if compile_ else ["--no-compile"]
     wall, _ = run_subprocess(["-m", "psvh.bench", "--device", ctx.device.type, "--quick", "--out", str(out), *extra],
-                             ctx, "bench.log", timeout_s=900 if ctx.device.type == "cpu" else 240)
+                             ctx, "bench.log", timeout_s=900 if ctx.device.type == "cpu" else max(left, 120.0))
     r = json.loads(out.read_text())
-    return {"wall_s": round(wall, 1), "cudnn_benchmark": r.get("cudnn_benchmark"),
+    note = None if compile_ else (
+        "--no-compile: on a CPU" if ctx.device.type == "cpu" else
+        f"--no-compile: {left:.0f} s of the {ctx.budget_s:.0f} s budget left (< {BENCH_COMPILE_S:.0f} s)")
+    return {"wall_s": round(wall, 1), "args": ["--quick", *extra], "note": note,
+            "cudnn_benchmark": r.get("cudnn_benchmark"),
             "matmul_gflops_per_s": r["matmul_gflops_per_s"],
             "forward_ms_per_image": {p: f["ms_per_image"] for p, f in r["forward"].items()},
             "forward_best_mode": {p: f["best"] for p, f in r["forward"].items()},
@@ -452,6 +485,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("outputs/gpu_check"), help="report.json and logs go here")
     parser.add_argument("--only", nargs="+", choices=list(CHECKS), help="run these checks only")
     parser.add_argument("--metric-atol", type=float, default=1e-3, help="ddp_eval: max |Δ| of any test metric")
+    parser.add_argument("--budget-s", type=float, default=240.0,
+                        help="time target of the whole check; bench skips torch.compile when too little is left")
     args = parser.parse_args(argv)
     device = torch.device(args.device)
     if device.type == "cuda" and not torch.cuda.is_available():
@@ -459,7 +494,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{torch.__version__}); run it where a GPU is, or use --device cpu for a dry run", file=sys.stderr)
         return 2
     out = args.out.resolve()
-    ctx = Context(device, args.quick or device.type == "cpu", out, args.metric_atol)
+    ctx = Context(device, args.quick or device.type == "cpu", out, args.metric_atol, args.budget_s)
     for owned in (ctx.root / "stages", ctx.root / "runs", out / "ddp_eval"):  # fresh training, never a reused stage
         shutil.rmtree(owned, ignore_errors=True)
     out.mkdir(parents=True, exist_ok=True)
