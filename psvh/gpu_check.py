@@ -127,6 +127,16 @@ def format_report(report: dict) -> str:
                      + (c.get("error") or c.get("note") or _brief(c.get("figures", {}))))
     s = report["summary"]
     lines.append(f"{s['pass']} passed, {s['fail']} failed, {s['skip']} skipped")
+    paper = next((c["figures"] for c in report["checks"] if c["name"] == "paper_step" and c["status"] == "pass"), None)
+    if paper:  # the figures for the README
+        lines += [f"paper preset, batch {paper['batch']}, {paper['precision']}: step ms "
+                  + ", ".join(f"{k} {v}" for k, v in paper["step_ms"].items())
+                  + (", max_memory_allocated GiB " + ", ".join(f"{k} {v}" for k, v in
+                                                             paper["max_memory_allocated_gib"].items())
+                     if paper["max_memory_allocated_gib"] else ""),
+                  f"training=paper ({paper['paper_max_steps']}): {paper['schedule_gpu_hours']} GPU-hours at batch "
+                  f"{paper['batch']} ({paper['per_stage_h']}), ≈ {paper['schedule_gpu_hours_at_schedule_batch']} "
+                  f"scaled to its batch {paper['schedule_batch']}", f"  how: {paper['how']}"]
     return "\n".join(lines)
 
 
@@ -320,7 +330,10 @@ def check_hull_devices(ctx: Context) -> dict:
         rows = hull_comparisons(ctx.device)
     bad = [r["case"] + "/" + r["dtype"] for r in rows if not r["ok"]]
     worst = max(rows, key=lambda r: max(r[k]["rel_max"] for k in ("hull", "grad_silhouette", "grad_pose")))
-    figures = {"cases": len(rows), "failed": bad, "worst": f"{worst['case']}/{worst['dtype']}", "rows": rows}
+    figures = {"cases": len(rows), "failed": bad, "worst": f"{worst['case']}/{worst['dtype']}",
+               # TF32 (on by default for cuDNN convolutions) rounds the paper pose gradient's conv3d to 10 bits
+               "tf32": {"cudnn": torch.backends.cudnn.allow_tf32, "matmul": torch.backends.cuda.matmul.allow_tf32},
+               "rows": rows}
     if bad:
         raise RuntimeError(f"{len(bad)} of {len(rows)} hull comparisons over tolerance: {bad}")
     return figures

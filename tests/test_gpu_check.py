@@ -19,8 +19,8 @@ NO_CUDA = "CUDA-only: needs a GPU (python -m psvh.gpu_check runs this on one)"
 
 def test_hull_float32_matches_float64_on_cpu():
     rows = hull_comparisons("cpu", dtypes=(torch.float32,), reference_dtype=torch.float64,
-                            cases=[("bilinear", "autograd", 1), ("nearest", "paper", 1), ("bilinear", "paper", 1)])
-    assert len(rows) == 6  # 3 cases × 2 poses (in front of the camera, partly behind it)
+                            cases=[("bilinear", "autograd", 1), ("nearest", "paper", 1)])  # both of each
+    assert len(rows) == 4  # 2 cases × 2 poses (in front of the camera, partly behind it)
     for row in rows:
         assert row["ok"], row
         assert row["hull"]["rel_max"] < 1e-4 and row["grad_pose"]["rel_max"] < 1e-3
@@ -123,3 +123,20 @@ def test_predict_writes_reconstructions_without_rerun(tmp_path, monkeypatch):
         result = predict_images([tmp_path / "red.png"], module, tmp_path / "out", device="cpu")
     assert result["rrd"] is None and list(result["written"]) == ["red"]
     assert (tmp_path / "out" / "red_pose.json").is_file() and not (tmp_path / "out" / "predictions.rrd").exists()
+
+
+def test_format_report_prints_the_readme_figures():
+    paper = {"batch": 32, "precision": "bf16-mixed", "step_ms": {"coarse": 100.0, "refine": 50.0, "finetune": 200.0},
+             "max_memory_allocated_gib": {"coarse": 9.5, "refine": 3.0, "finetune": 12.25},
+             "paper_max_steps": {"coarse": 80000, "refine": 80000, "finetune": 40000},
+             **schedule_gpu_hours({"coarse": 0.1, "refine": 0.05, "finetune": 0.2},
+                                  {"coarse": 80000, "refine": 80000, "finetune": 40000}),
+             "schedule_batch": 24, "how": "Σ max_steps × step time"}
+    paper["schedule_gpu_hours"] = paper.pop("total_h")
+    paper["schedule_gpu_hours_at_schedule_batch"] = round(paper["schedule_gpu_hours"] * 24 / 32, 3)
+    report = {"device": "cuda", "gpu": "NVIDIA H100 80GB HBM3", "cpu": "x", "torch": "2.11", "wall_s": 200.0,
+              "checks": [{"name": "paper_step", "status": "pass", "seconds": 30.0, "figures": paper}],
+              "summary": {"pass": 1, "fail": 0, "skip": 0}}
+    text = format_report(report)
+    assert "NVIDIA H100 80GB HBM3" in text and "finetune 200.0" in text and "finetune 12.25" in text
+    assert "5.556 GPU-hours at batch 32" in text and "≈ 4.167 scaled to its batch 24" in text
