@@ -8,9 +8,10 @@ rank:
 
 * ``setup_s``: ``datamodule.setup()`` (decoding, or building / opening the cache; with ``--fresh`` the first
   cache run builds it, so rank 0's ``setup_s`` is the build time);
-* ``rss_mb``, ``pss_mb``, ``uss_mb`` after the loader pass, from ``/proc/self/smaps_rollup`` (mapped page-cache
-  pages count in RSS but are shared: PSS splits them between the processes mapping them, USS leaves them out),
-  and ``peak_rss_mb`` (VmHWM);
+* ``rss_mb``, ``pss_mb``, ``uss_mb``, ``anon_mb`` after the loader pass, from ``/proc/self/smaps_rollup``
+  (mapped page-cache pages count in RSS; PSS splits them between the processes mapping them; USS still counts
+  the cache pages that only this rank has touched, its shard; ``anon_mb`` is the process's own heap, what
+  cannot be shared or evicted), and ``peak_rss_mb`` (VmHWM);
 * ``images_per_s``: train items (crop, background, float conversion; ``num_workers=0``) over ``--batches``
   batches after one warm-up batch. No network runs: these are float-free data-loading figures.
 """
@@ -36,6 +37,7 @@ def memory_mb() -> dict[str, float]:
     hwm = next(ln for ln in Path("/proc/self/status").read_text().splitlines() if ln.startswith("VmHWM"))
     return {"rss_mb": round(fields["Rss"], 1), "pss_mb": round(fields["Pss"], 1),
             "uss_mb": round(fields["Private_Clean"] + fields["Private_Dirty"], 1),
+            "anon_mb": round(fields.get("Anonymous", float("nan")), 1),
             "peak_rss_mb": round(int(hwm.split()[1]) / 1024, 1)}
 
 
