@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import fcntl
 import hashlib
 import logging
 import os
@@ -127,23 +128,38 @@ def _follow(folder: Path, marker: Path, final: Path, poll_s: float) -> None:
         time.sleep(poll_s)
 
 
+def _flock_refused(path: Path) -> OSError | None:
+    """The error with which this file system refuses ``flock`` on ``path`` (ENOSYS/EOPNOTSUPP: some Lustre
+    and NFS mounts), or None where it works. Probed here because filelock versions differ in what they do on
+    such a file system (3.x waits forever on EOPNOTSUPP)."""
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        fcntl.flock(fd, fcntl.LOCK_UN)
+    except OSError as exc:
+        if exc.errno in _NO_FLOCK:
+            return exc
+        if exc.errno not in (errno.EAGAIN, errno.EWOULDBLOCK, errno.EACCES):  # those: held by another job
+            raise
+    finally:
+        os.close(fd)
+    return None
+
+
 @contextlib.contextmanager
 def _exclusive(folder: Path, poll_s: float) -> Iterator[None]:
-    """``FileLock`` on ``folder/.stage.lock``, or ``SoftFileLock`` on ``folder/.stage.softlock`` where ``flock``
-    fails with ENOSYS/EOPNOTSUPP. (filelock's own fallback is off: it covers ENOSYS only, warns without
-    naming the file, and a soft lock on the file a failed ``flock`` left behind reads as held forever.)"""
-    lock = FileLock(folder / LOCK_FILE, fallback_to_soft=False)
-    try:
-        _acquire(lock, folder, poll_s)
-    except OSError as exc:
-        if exc.errno not in _NO_FLOCK:
-            raise
+    """``FileLock`` (``flock``) on ``folder/.stage.lock``, or ``SoftFileLock`` (a marker file) on
+    ``folder/.stage.softlock`` where the file system refuses ``flock``."""
+    refused = _flock_refused(folder / LOCK_FILE)
+    if refused is None:
+        lock = FileLock(folder / LOCK_FILE)
+    else:
         soft = folder / SOFT_LOCK_FILE
         log.warning("%s: the file system refuses flock (%s); locking with the marker file %s instead. A job "
                     "killed on another machine leaves it behind: delete it when no job is training %s",
-                    folder / LOCK_FILE, exc.strerror, soft, folder.name)
+                    folder / LOCK_FILE, refused.strerror, soft, folder.name)
         lock = SoftFileLock(soft)
-        _acquire(lock, folder, poll_s)
+    _acquire(lock, folder, poll_s)
     try:
         yield
     finally:
