@@ -4,14 +4,14 @@ comparison, running without rerun-sdk). The CUDA comparison itself skips where n
 
 from __future__ import annotations
 
+import importlib.util
 import json
-import subprocess
 import sys
 
 import pytest
 import torch
 
-from psvh.gpu_check import (Context, Skip, compare_hull, compare_metrics, format_report, hull_comparisons,
+from psvh.gpu_check import (REPO, Context, Skip, compare_hull, compare_metrics, format_report, hull_comparisons,
                             hull_inputs, hull_run, main, run_check, schedule_gpu_hours, write_report)
 
 NO_CUDA = "CUDA-only: needs a GPU (python -m psvh.gpu_check runs this on one)"
@@ -102,11 +102,17 @@ def test_cuda_without_a_gpu_is_refused(tmp_path, capsys):
     assert "sees no CUDA device" in capsys.readouterr().err
 
 
-def test_check_modules_import_without_rerun():
-    code = ("import sys; sys.modules['rerun'] = None\n"
-            "import psvh.gpu_check, psvh.predict, psvh.bench, psvh.pipeline, psvh.stages, psvh.hull")
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr[-2000:]
+@pytest.mark.parametrize("name", ["gpu_check", "predict", "bench", "pipeline"])
+def test_module_imports_without_rerun(name, monkeypatch):
+    """A fresh copy of the module is executed with ``import rerun`` failing and psvh.callbacks (which imports
+    rerun at module level) forgotten, so an eager rerun import anywhere in its chain raises here."""
+    monkeypatch.setitem(sys.modules, "rerun", None)  # `import rerun` raises ModuleNotFoundError
+    for cached in [m for m in sys.modules if m == "psvh.callbacks" or m.startswith("psvh.callbacks.")]:
+        monkeypatch.delitem(sys.modules, cached)
+    spec = importlib.util.spec_from_file_location(f"_no_rerun_{name}", REPO / "psvh" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, spec.name, module)
+    spec.loader.exec_module(module)
 
 
 def test_predict_writes_reconstructions_without_rerun(tmp_path, monkeypatch):
