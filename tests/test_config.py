@@ -62,9 +62,27 @@ def test_r2n2_needs_a_root(compose_psvh):
     from psvh.pipeline import ConfigError, run_pipeline
 
     cfg = compose_psvh("data=r2n2")
-    assert cfg.data.generate is None and cfg.data.root is None
+    assert cfg.data.generate.enabled is False and cfg.data.root is None
     with pytest.raises(ConfigError, match="data.root is not set"):
         run_pipeline(cfg)
+
+
+def test_smoke_experiment_on_a_real_tree_never_generates_into_it(compose_psvh, tmp_path):
+    """experiment=smoke sizes the generated dataset; on data=r2n2 that must not switch generation on."""
+    cfg = compose_psvh("data=r2n2", f"data.root={tmp_path}", "experiment=smoke")
+    assert instantiate(cfg.data).generate is None
+    assert instantiate(compose_psvh("experiment=smoke").data).generate["models_per_category"] == 5
+
+
+def test_batch_size_is_the_step_batch_over_all_ranks(compose_psvh):
+    """training.batch_size (paper: 24) is one optimiser step's batch; each of N ranks loads 1/N of it, so
+    learning rates and milestones keep their meaning under DDP."""
+    assert compose_psvh("training=paper").data.batch_size == 24
+    assert compose_psvh().data.batch_size == 32 and compose_psvh("experiment=smoke").data.batch_size == 8
+    dm = instantiate(compose_psvh("training=paper").data)
+    assert [dm.rank_batch_size(n) for n in (1, 2, 4)] == [24, 12, 6]
+    with pytest.raises(ValueError, match="not divisible by the 5 ranks"):
+        dm.rank_batch_size(5)
 
 
 def test_smoke_experiment_overrides_only_what_it_names(compose_psvh):

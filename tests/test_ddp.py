@@ -21,7 +21,7 @@ pytestmark = pytest.mark.skipif(not dist.is_available() or not dist.is_gloo_avai
 
 def run(args: list[str], output_root: Path, run_dir: Path) -> subprocess.CompletedProcess:
     env = dict(os.environ, PSVH_OUTPUT_ROOT=str(output_root))
-    for var in ("LOCAL_RANK", "RANK", "WORLD_SIZE", "MASTER_ADDR", "MASTER_PORT"):
+    for var in ("LOCAL_RANK", "RANK", "WORLD_SIZE", "MASTER_ADDR", "MASTER_PORT", "PSVH_RUN_TOKEN"):
         env.pop(var, None)
     return subprocess.run([sys.executable, "-m", "psvh.run", *args, f"hydra.run.dir={run_dir}"], cwd=REPO, env=env,
                           capture_output=True, text=True, timeout=420)
@@ -39,7 +39,9 @@ def test_two_process_ddp_trains_and_evaluates_like_one_process(tmp_path):
     assert ckpt.is_file()
 
     # an odd number of test images (3 models x 5 views = 15) on 2 ranks: shards of 8 and 7, no padding
-    odd = ["data.categories=[car,chair,couch]", "data.views=5"]
+    # (the smoke tree read as a real one: a synthetic config with fewer categories would regenerate it)
+    odd = ["data=r2n2", f"data.root={tmp_path / 'cache' / 'synthetic-n5-seed0'}", "data.categories=[car,chair,couch]",
+           "data.views=5"]
     single = run(["+stage=eval", *SMOKE, *odd, f"stage.ckpt={ckpt}"], tmp_path, tmp_path / "eval_single")
     assert single.returncode == 0, single.stderr[-3000:]
     double = run(["+stage=eval", *SMOKE, *odd, *ddp, f"stage.ckpt={ckpt}"], tmp_path, tmp_path / "eval_ddp")

@@ -34,5 +34,5 @@ def test_paper_preset_on_real_r2n2_runs_every_stage(real_r2n2_root, tmp_path):
     test = metrics["test"]
     assert set(test["iou_after"]["0.4"]["per_category"]) == {"airplane", "car", "chair"}
     assert test["pose"]["count"] == {"airplane": 4, "car": 4, "chair": 4}
-    assert "not held out" in done.stderr + done.stdout  # the splits=all warning
+    assert "not held out" in (done.stderr + done.stdout).lower()  # the splits=all warning
     print(f"real-data paper-preset smoke: {elapsed:.1f} s")

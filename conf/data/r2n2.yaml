@@ -4,4 +4,5 @@ defaults:
   - synthetic
   - _self_
 root: null              # required: data.root=/path/to/R2N2
-generate: null
+generate:
+  enabled: false        # a real tree is read, never generated (experiments may still size `generate`)

@@ -7,7 +7,7 @@ generate:
   models_per_category: 100
   seed: ${seed}
   workers: 2
-batch_size: 32
+batch_size: ${training.batch_size}   # one optimiser step, all ranks together (training=paper: 24)
 eval_batch_size: 64
 # auto: 0 (in-process; items are cheap slices of the cache) on machines with <= 4 CPU cores such as a 2-core
 # laptop; else (cores / local ranks) - 1, capped at 8. An int overrides it. Memory is pinned on CUDA.

@@ -3,10 +3,10 @@
 data:
   generate:
     models_per_category: 5
-  batch_size: 8
   eval_batch_size: 16
   views: 6
 training:
+  batch_size: 8
   checkpoint_every_n_steps: 5
   coarse: {max_steps: 12, val_check_interval: 6}
   refine: {max_steps: 6, val_check_interval: 6}

@@ -73,8 +73,10 @@ class R2N2DataModule(L.LightningDataModule):
         root: folder holding ShapeNetRendering/ and ShapeNetVox32/.
         categories: category names or synsets, in the order of the category ids.
         generate: when set (a mapping of :func:`psvh.data.generate.generate_dataset` arguments), the tree is
-            generated into ``root`` if incomplete (resumable; a no-op when complete).
-        batch_size: training batch. eval_batch_size defaults to batch_size.
+            generated into ``root`` if incomplete (resumable; a no-op when complete). ``enabled: false`` in it
+            (a real tree) turns generation off whatever else an experiment sets in it.
+        batch_size: images per optimiser step over all ranks (each of N DDP ranks loads batch_size / N).
+            eval_batch_size (per rank) defaults to batch_size.
         num_workers: loader worker processes, or ``"auto"`` (:func:`resolve_num_workers`). Memory is pinned
             when the trainer's accelerator is CUDA.
         image_size: network input (128); renderings are centre-cropped to it.
@@ -108,7 +110,8 @@ class R2N2DataModule(L.LightningDataModule):
         if unknown:
             raise ValueError(f"unknown categories {unknown}; choose from {sorted(CATEGORY_TO_SYNSET)}")
         self.category_names = [SYNSETS[s] for s in self.synsets]
-        self.generate = dict(generate) if generate else None
+        generate = dict(generate or {})
+        self.generate = generate if generate.pop("enabled", True) and generate else None
         self.batch_size, self.num_workers = batch_size, num_workers
         resolve_num_workers(num_workers)  # check it now
         self.eval_batch_size = eval_batch_size or batch_size
@@ -256,9 +259,17 @@ class R2N2DataModule(L.LightningDataModule):
             sampler = None
         workers = resolve_num_workers(self.num_workers, local_world)
         pin = self.trainer is not None and isinstance(self.trainer.accelerator, CUDAAccelerator)
-        return DataLoader(dataset, batch_size=self.batch_size if shuffle else self.eval_batch_size,
+        return DataLoader(dataset, batch_size=self.rank_batch_size(world) if shuffle else self.eval_batch_size,
                           sampler=sampler, num_workers=workers, drop_last=shuffle,
                           persistent_workers=workers > 0, pin_memory=pin)
+
+    def rank_batch_size(self, world_size: int) -> int:
+        """Each rank's share of ``batch_size``, which is the batch of one optimiser step over all ranks: learning
+        rates and milestones then mean the same at any world size."""
+        if self.batch_size % world_size:
+            raise ValueError(f"data.batch_size={self.batch_size} (the batch of one step, all ranks together) is not "
+                             f"divisible by the {world_size} ranks; set training.batch_size to a multiple of it")
+        return self.batch_size // world_size
 
     def train_dataloader(self) -> DataLoader:
         return self._loader("train", shuffle=True)
