@@ -168,6 +168,37 @@ def test_nonfinite_loss_names_stage_step_and_term(make_module, batch, monkeypatc
         module.training_step(bad, 0)
 
 
+@pytest.mark.parametrize("nan_here, nan_elsewhere, message", [
+    (False, True, "a loss was not finite on another rank at step 7"),
+    (True, False, "loss term 'voxel' is nan at step 7 on rank 1"),
+    (False, False, None),
+])
+def test_nonfinite_loss_stops_every_rank(make_module, batch, monkeypatch, nan_here, nan_elsewhere, message):
+    """Under DDP the non-finite count is summed over the ranks (one reduce per step), so a NaN on one rank
+    stops all of them instead of leaving the others in the next collective until the NCCL timeout."""
+    from types import SimpleNamespace
+
+    module = make_module("coarse")
+    reduced = []
+
+    def reduce(tensor, reduce_op):
+        reduced.append(reduce_op)
+        return tensor + int(nan_elsewhere)  # the other rank's count
+
+    module._trainer = SimpleNamespace(world_size=2, global_rank=1, strategy=SimpleNamespace(reduce=reduce))
+    monkeypatch.setattr(type(module), "global_step", property(lambda self: 7))
+    step_batch = dict(batch, voxels=torch.full_like(batch["voxels"], float("nan"))) if nan_here else batch
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # self.log with a stand-in trainer
+        monkeypatch.setattr(type(module), "log_losses", lambda self, losses: None)
+        if message is None:
+            assert torch.isfinite(module.training_step(step_batch, 0))
+        else:
+            with pytest.raises(FloatingPointError, match=message):
+                module.training_step(step_batch, 0)
+    assert reduced == ["sum"]
+
+
 def test_per_net_learning_rates_and_milestones(make_module):
     module = make_module("coarse", "training.coarse.module.lr={vnet: 1e-3, snet: 2e-3, pnet: 3e-4}",
                          "training.coarse.module.milestones={vnet: [2], snet: [2, 4], pnet: [3]}")
