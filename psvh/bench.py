@@ -36,7 +36,7 @@ from omegaconf import OmegaConf
 from torch.utils.flop_counter import FlopCounterMode
 
 from psvh.io import atomic_write_text
-from psvh.run import cpu_precision
+from psvh.precision import cpu_precision
 
 REPO = Path(__file__).resolve().parents[1]
 BATCH = 24
@@ -206,8 +206,11 @@ def bench_hull_share(device: torch.device, dtype, repeat: int) -> dict:
             "hull_share_pct": round(100 * hull_s / step_s, 2)}
 
 
-def bench_training_and_data(device: torch.device, steps: int) -> dict:
-    """Images/s of each stage's real training loop, the loader alone, and data generation."""
+def bench_training_and_data(device: torch.device, steps: int, limit: float | None = None,
+                            overrides: tuple[str, ...] = ()) -> dict:
+    """Images/s of each stage's real training loop, its FLOPs per step and their fraction of the matmul
+    ``limit`` (GFLOP/s), the training FLOPs of ``make run``, the loader alone, and data generation.
+    ``overrides``: config overrides (e.g. another schedule or V-Net) applied to what is measured."""
     import lightning as L
 
     from psvh.data.generate import generate_dataset
@@ -220,7 +223,7 @@ def bench_training_and_data(device: torch.device, steps: int) -> dict:
         generate_dataset(root, models_per_category=4, seed=0, workers=2, progress=False)
         out["generation_views_per_s"] = round(16 * 24 / (time.perf_counter() - start), 1)
         overrides = ["+stage=finetune", f"data.root={root}", "data.generate=null", "logger=none", "callbacks=none",
-                     "trainer=gpu" if device.type == "cuda" else "trainer=cpu"]
+                     "trainer=gpu" if device.type == "cuda" else "trainer=cpu", *overrides]
         cfg = compose_config(*overrides, output_root=f"{tmp}/out")
         dm = instantiate(cfg.data)
         dm.setup()
@@ -235,15 +238,27 @@ def bench_training_and_data(device: torch.device, steps: int) -> dict:
         out["loader_images_per_s"] = round(n * batch_size / (time.perf_counter() - start), 1)
 
         class Timer(L.Callback):
-            def __init__(self):
-                self.times = []
+            """Wall time of every training step; the FLOPs (forward, backward, optimiser) of step ``count_at``,
+            counted by FlopCounterMode on the real step (that step is not timed: counting slows it)."""
 
-            def on_train_batch_start(self, *args):
+            def __init__(self, count_at: int = 1):
+                self.times, self.count_at, self.flops, self._counter = [], count_at, 0, None
+
+            def on_train_batch_start(self, trainer, module, batch, batch_idx):
+                if batch_idx == self.count_at:
+                    self._counter = FlopCounterMode(display=False)
+                    self._counter.__enter__()
                 self.t = time.perf_counter()
 
-            def on_train_batch_end(self, *args):
-                self.times.append(time.perf_counter() - self.t)
+            def on_train_batch_end(self, trainer, module, outputs, batch, batch_idx):
+                elapsed = time.perf_counter() - self.t
+                if self._counter is not None:
+                    self._counter.__exit__(None, None, None)
+                    self.flops, self._counter = self._counter.get_total_flops(), None
+                else:
+                    self.times.append(elapsed)
 
+        make_run_flops = 0.0
         for stage in ("coarse", "refine", "finetune"):
             module = build_module(cfg, stage, dm.category_names)
             timer = Timer()
@@ -252,6 +267,14 @@ def bench_training_and_data(device: torch.device, steps: int) -> dict:
             trainer.fit(module, datamodule=dm)
             step = sorted(timer.times[2:])[len(timer.times[2:]) // 2]
             out[f"train_{stage}_images_per_s"] = round(batch_size / step, 1)
+            out[f"train_{stage}_gflops_per_step"] = round(timer.flops / 1e9, 2)
+            out[f"train_{stage}_achieved_gflops_per_s"] = round(timer.flops / 1e9 / step, 1)
+            if limit:
+                out[f"train_{stage}_fraction_of_matmul"] = round(timer.flops / 1e9 / step / limit, 3)
+            make_run_flops += timer.flops * int(cfg.training[stage].max_steps)
+        # what `make run` trains (same preset, schedule and batch): Σ stages max_steps × FLOPs of one step
+        out["make_run_training_tflops"] = round(make_run_flops / 1e12, 1)
+        out["make_run_steps"] = {s: int(cfg.training[s].max_steps) for s in ("coarse", "refine", "finetune")}
         fastest = max(out[f"train_{s}_images_per_s"] for s in ("coarse", "refine", "finetune"))
         out["loader_over_training"] = round(out["loader_images_per_s"] / fastest, 2)
     return out
@@ -263,6 +286,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="fewer repeats (for a smoke check)")
     parser.add_argument("--no-compile", action="store_true", help="eager forward only (skips torch.compile)")
     parser.add_argument("--out", type=Path, default=Path("outputs/bench/latest.json"))
+    parser.add_argument("--training-only", action="store_true",
+                        help="only the training stages and data (skips the forward presets and the PSVH layer)")
+    parser.add_argument("overrides", nargs="*", help="config overrides for the training measurement")
     args = parser.parse_args(argv)
     device = torch.device(args.device)
     if device.type == "cuda" and not torch.cuda.is_available():
@@ -282,11 +308,13 @@ def main(argv: list[str] | None = None) -> int:
         report["gpu"] = torch.cuda.get_device_name()
     limit = matmul_gflops(device, torch.bfloat16 if use_bf16 else torch.float32)
     report["matmul_gflops_per_s"] = round(limit, 1)
-    report["forward"] = {p: bench_forward(p, device, dtype, limit, repeat if p == "cpu" else max(2, repeat // 2),
-                                          compile=not args.no_compile)
-                         for p in ("cpu", "paper")}
-    report["psvh_layer"] = bench_hull_share(device, dtype, repeat)
-    report["training"] = bench_training_and_data(device, steps=5 if args.quick else 15)
+    if not args.training_only:
+        report["forward"] = {p: bench_forward(p, device, dtype, limit, repeat if p == "cpu" else max(2, repeat // 2),
+                                              compile=not args.no_compile)
+                             for p in ("cpu", "paper")}
+        report["psvh_layer"] = bench_hull_share(device, dtype, repeat)
+    report["training"] = bench_training_and_data(device, steps=5 if args.quick else 15, limit=limit,
+                                                 overrides=tuple(args.overrides))
     report["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
     atomic_write_text(args.out, json.dumps(report, indent=2))
     print(format_report(report))
@@ -294,29 +322,46 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def cpu_kind(cpuinfo: str | None = None) -> str:
+    """One line for the README's two timings: does this CPU train in bf16 (AMX / avx512_bf16) or float32?"""
+    from psvh.precision import cpu_precision
+
+    if cpu_precision(cpuinfo) == "bf16-mixed":
+        return "this CPU has AMX/avx512_bf16: bf16 autocast (the README's 'with AMX' make run time applies)"
+    return "this CPU has no AMX/avx512_bf16: float32 (the README's 'AVX2-only, float32' make run time applies)"
+
+
 def format_report(r: dict) -> str:
     lines = [f"device {r['device']} ({r.get('gpu', r['machine'])}), {r['threads']} threads, {r['autocast']}",
+             *([cpu_kind()] if r["device"] == "cpu" else []),
              f"matmul 4096³: {r['matmul_gflops_per_s']:.0f} GFLOP/s (the limit below is relative to this)",
-             f"cudnn.benchmark {r.get('cudnn_benchmark')}: as in training ({r.get('cudnn_benchmark_source', '?')})",
-             "",
-             "mode: eager_nchw = eager, NCHW weights; eager = eager, channels-last (the default); "
-             "compiled = torch.compile, frozen", "",
-             f"{'preset':<8}{'mode':<12}{'ms/img':>10}{'GFLOPs/img':>12}{'GFLOP/s':>10}{'÷ matmul':>10}"]
-    for preset, f in r["forward"].items():
-        for mode in ("eager_nchw", "eager", "compiled"):
-            if mode in f:
-                m = f[mode]
-                lines.append(f"{preset:<8}{mode:<12}{m['ms_per_image']:>10.2f}{f['gflops_per_image']:>12.3f}"
-                             f"{m['achieved_gflops_per_s']:>10.0f}{m['fraction_of_matmul']:>10.2f}")
-        if "compile_s" in f:
-            lines.append(f"{'':<8}(compile {f['compile_s']:.0f} s, not timed)")
-        if "compile_error" in f:
-            lines.append(f"{'':<8}compile failed: {f['compile_error']}")
-    h, t = r["psvh_layer"], r["training"]
-    lines += ["", f"PSVH layer: {h['hull_fwd_bwd_ms']:.1f} ms of a {h['step_ms']:.0f} ms finetune step "
-              f"({h['hull_share_pct']:.1f} %)",
-              f"training images/s: coarse {t['train_coarse_images_per_s']}, refine {t['train_refine_images_per_s']}, "
-              f"finetune {t['train_finetune_images_per_s']}",
+             f"cudnn.benchmark {r.get('cudnn_benchmark')}: as in training ({r.get('cudnn_benchmark_source', '?')})"]
+    if "forward" in r:
+        lines += ["", "mode: eager_nchw = eager, NCHW weights; eager = eager, channels-last (the default); "
+                  "compiled = torch.compile, frozen", "",
+                  f"{'preset':<8}{'mode':<12}{'ms/img':>10}{'GFLOPs/img':>12}{'GFLOP/s':>10}{'÷ matmul':>10}"]
+        for preset, f in r["forward"].items():
+            for mode in ("eager_nchw", "eager", "compiled"):
+                if mode in f:
+                    m = f[mode]
+                    lines.append(f"{preset:<8}{mode:<12}{m['ms_per_image']:>10.2f}{f['gflops_per_image']:>12.3f}"
+                                 f"{m['achieved_gflops_per_s']:>10.0f}{m['fraction_of_matmul']:>10.2f}")
+            if "compile_s" in f:
+                lines.append(f"{'':<8}(compile {f['compile_s']:.0f} s, not timed)")
+            if "compile_error" in f:
+                lines.append(f"{'':<8}compile failed: {f['compile_error']}")
+    if "psvh_layer" in r:
+        h = r["psvh_layer"]
+        lines += ["", f"PSVH layer: {h['hull_fwd_bwd_ms']:.1f} ms of a {h['step_ms']:.0f} ms finetune step "
+                  f"({h['hull_share_pct']:.1f} %)"]
+    t = r["training"]
+    lines += ["", f"{'training':<10}{'images/s':>10}{'GFLOPs/step':>13}{'GFLOP/s':>10}{'÷ matmul':>10}"]
+    for s in ("coarse", "refine", "finetune"):
+        lines.append(f"{s:<10}{t[f'train_{s}_images_per_s']:>10.1f}{t[f'train_{s}_gflops_per_step']:>13.1f}"
+                     f"{t[f'train_{s}_achieved_gflops_per_s']:>10.0f}{t.get(f'train_{s}_fraction_of_matmul', 0):>10.2f}")
+    steps = t["make_run_steps"]
+    lines += [f"make run trains {t['make_run_training_tflops']} TFLOPs (forward + backward + optimiser; "
+              f"{steps['coarse']}/{steps['refine']}/{steps['finetune']} steps)",
               f"data: generation {t['generation_views_per_s']} views/s; loader {t['loader_images_per_s']} images/s "
               f"= {t['loader_over_training']}× the fastest stage's consumption",
               f"peak RSS {r['peak_rss_mb']:.0f} MB"]

@@ -15,8 +15,6 @@ import sys
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from psvh.precision import cpu_precision  # noqa: F401  (re-exported for psvh.bench)
-
 log = logging.getLogger("psvh")
 
 

@@ -44,12 +44,25 @@ def test_format_report_prints_every_row():
               "psvh_layer": {"step_ms": 400.0, "hull_fwd_bwd_ms": 14.0, "hull_share_pct": 3.5},
               "training": {"train_coarse_images_per_s": 110, "train_refine_images_per_s": 150,
                            "train_finetune_images_per_s": 65, "generation_views_per_s": 200,
-                           "loader_images_per_s": 1600, "loader_over_training": 10.7},
+                           "loader_images_per_s": 1600, "loader_over_training": 10.7,
+                           **{f"train_{s}_{k}": v for s in ("coarse", "refine", "finetune")
+                              for k, v in (("gflops_per_step", 120.0), ("achieved_gflops_per_s", 900.0),
+                                           ("fraction_of_matmul", 0.53))},
+                           "make_run_training_tflops": 155.2, "make_run_steps": {"coarse": 1000, "refine": 300,
+                                                                                 "finetune": 150}},
               "peak_rss_mb": 1700.0}
     text = format_report(report)
     assert text.count("eager_nchw") >= 3 and text.count("compiled") >= 3  # legend + both presets
     assert "3.5 %" in text and "compile 14 s" in text and "10.7×" in text
     assert "cudnn.benchmark False: as in training (trainer=cpu benchmark: False)" in text
+    assert text.count("     0.53") == 3 and "make run trains 155.2 TFLOPs" in text and "1000/300/150 steps" in text
+    assert "AMX" in text  # which of the README's two make-run times applies to this CPU
+
+
+def test_cpu_kind_names_the_precision():
+    from psvh.bench import cpu_kind
+
+    assert "float32" in cpu_kind("flags : avx2 avx512f") and "bf16" in cpu_kind("flags : amx_bf16 avx512f")
 
 
 def test_cudnn_benchmark_is_the_training_setting():
