@@ -9,6 +9,19 @@ import pytest
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 
+@pytest.fixture(scope="session", autouse=True)
+def shared_dataset_cache(tmp_path_factory):
+    """One cache folder (generated datasets, decoded renderings) for every ``python -m psvh.run`` a test starts:
+    the smoke dataset is generated once per session instead of once per test (generation is deterministic and
+    keyed by its parameters, so sharing it changes no result). A PSVH_CACHE_DIR set by the caller is kept."""
+    import os
+
+    with pytest.MonkeyPatch.context() as mp:
+        if "PSVH_CACHE_DIR" not in os.environ:
+            mp.setenv("PSVH_CACHE_DIR", str(tmp_path_factory.mktemp("psvh_cache")))
+        yield Path(os.environ["PSVH_CACHE_DIR"])
+
+
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
     """``../shared/data`` relative to the repository root; skips the test when it is absent."""

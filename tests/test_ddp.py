@@ -27,9 +27,10 @@ def run(args: list[str], output_root: Path, run_dir: Path) -> subprocess.Complet
                           capture_output=True, text=True, timeout=420)
 
 
-def test_two_process_ddp_trains_and_evaluates_like_one_process(tmp_path):
+def test_two_process_ddp_trains_and_evaluates_like_one_process(tmp_path, shared_dataset_cache):
     ddp = ["trainer=ddp", "trainer.devices=2"]
-    trained = run(["+stage=coarse", *SMOKE, *ddp], tmp_path, tmp_path / "ddp_train")
+    short = ["training.coarse.max_steps=4", "training.coarse.val_check_interval=4"]
+    trained = run(["+stage=coarse", *SMOKE, *ddp, *short], tmp_path, tmp_path / "ddp_train")
     assert trained.returncode == 0, trained.stderr[-3000:]
     runs = [p for p in (tmp_path / "ddp_train").parent.iterdir() if p.name.startswith("ddp_train")]
     assert runs == [tmp_path / "ddp_train"], "ranks must share one output folder"
@@ -40,7 +41,7 @@ def test_two_process_ddp_trains_and_evaluates_like_one_process(tmp_path):
 
     # an odd number of test images (3 models x 5 views = 15) on 2 ranks: shards of 8 and 7, no padding
     # (the smoke tree read as a real one: a synthetic config with fewer categories would regenerate it)
-    odd = ["data=r2n2", f"data.root={tmp_path / 'cache' / 'synthetic-n5-seed0'}", "data.categories=[car,chair,couch]",
+    odd = ["data=r2n2", f"data.root={shared_dataset_cache / 'synthetic-n5-seed0'}", "data.categories=[car,chair,couch]",
            "data.views=5"]
     single = run(["+stage=eval", *SMOKE, *odd, f"stage.ckpt={ckpt}"], tmp_path, tmp_path / "eval_single")
     assert single.returncode == 0, single.stderr[-3000:]

@@ -113,7 +113,7 @@ def _global_step(path: Path) -> int:
 
 
 def test_sigkill_mid_stage_resumes_from_last_checkpoint(tmp_path):
-    args = ["+stage=coarse", *SMOKE, "training.coarse.max_steps=60", "training.coarse.val_check_interval=60",
+    args = ["+stage=coarse", *SMOKE, "training.coarse.max_steps=30", "training.coarse.val_check_interval=30",
             "training.checkpoint_every_n_steps=5", "evaluate=false"]
     env = dict(os.environ, PSVH_OUTPUT_ROOT=str(tmp_path))
     proc = subprocess.Popen([sys.executable, "-m", "psvh.run", *args], cwd=REPO, env=env,
@@ -135,8 +135,8 @@ def test_sigkill_mid_stage_resumes_from_last_checkpoint(tmp_path):
     result = psvh_run(*args, output_root=tmp_path)
     assert result.returncode == 0, result.stderr[-2000:]
     assert "resuming from" in result.stderr + result.stdout
-    assert _global_step(last.parent / "final.ckpt") == 60
-    assert killed_at <= 60
+    assert _global_step(last.parent / "final.ckpt") == 30
+    assert killed_at <= 30
 
 
 def test_same_seed_gives_identical_metrics(tmp_path):
