@@ -26,6 +26,7 @@ from psvh.data.backgrounds import load_backgrounds
 from psvh.data.dataset import BadDataError, EpochShuffleSampler, ModelIndex, R2N2Views, build_index
 from psvh.data.view_cache import cached_index
 from psvh.data.r2n2 import CATEGORY_TO_SYNSET, SYNSETS, ModelRecord, Problem, R2N2Error, scan_tree
+from psvh.data.split import split_ids
 
 log = logging.getLogger(__name__)
 
@@ -47,23 +48,13 @@ def resolve_num_workers(num_workers: int | str, local_world_size: int = 1, cpus:
     return max(1, min(8, cpus // max(1, local_world_size) - 1))
 
 
-def protocol_split(records: list[ModelRecord], train_fraction: float = 0.8,
-                   val_fraction: float = 0.1) -> dict[str, dict[str, list[str]]]:
-    """3D-R2N2 split: per synset, sorted ids, first 80 % train, rest test; val = last 10 % (≥ 1 when there
-    are ≥ 3 train ids) of the train ids, removed from train."""
+def protocol_split(records: list[ModelRecord]) -> dict[str, dict[str, list[str]]]:
+    """The 3D-R2N2 protocol split of a tree without ``split.json``: :func:`psvh.data.split.split_ids` over
+    the records' ids, the same rule the generator writes into ``split.json``."""
     by_synset: dict[str, list[str]] = {}
     for r in records:
         by_synset.setdefault(r.synset, []).append(r.model)
-    split: dict[str, dict[str, list[str]]] = {s: {} for s in SPLITS}
-    for synset, ids in by_synset.items():
-        ids = sorted(ids)
-        n_train = int(round(train_fraction * len(ids)))
-        train, test = ids[:n_train], ids[n_train:]
-        n_val = max(1, int(round(val_fraction * len(train)))) if len(train) >= 3 else 0
-        split["train"][synset] = train[: len(train) - n_val]
-        split["val"][synset] = train[len(train) - n_val:]
-        split["test"][synset] = test
-    return split
+    return split_ids(by_synset)
 
 
 class R2N2DataModule(L.LightningDataModule):

@@ -36,6 +36,7 @@ from tqdm import tqdm
 from psvh.data.binvox import write_binvox
 from psvh.data.render import random_light, render_views
 from psvh.data.shapes import CATEGORIES, SYNSET_TO_NAME, generate_shape
+from psvh.data.split import split_ids
 from psvh.data.voxelize import voxelize
 
 VERSION = "1"
@@ -122,23 +123,6 @@ def write_model(root: str | os.PathLike, synset: str, index: int, seed: int, vie
 
 
 # --------------------------------------------------------------------------------------------- dataset
-def split_ids(ids_per_synset: dict[str, list[str]]) -> dict[str, dict[str, list[str]]]:
-    """3D-R2N2 split per category: sorted ids, first ``floor(0.8 n)`` train (at least 1 train and 1 test when
-    there are ≥ 2 models), rest test; val = the last ``max(1, floor(0.1 n_train))`` train ids, removed from
-    train (no val when that would leave no train id)."""
-    out = {"train": {}, "val": {}, "test": {}}
-    for synset, ids in sorted(ids_per_synset.items()):
-        ids = sorted(ids)
-        n = len(ids)
-        n_train = n if n < 2 else min(max(int(0.8 * n), 1), n - 1)
-        train, test = ids[:n_train], ids[n_train:]
-        n_val = max(1, int(0.1 * n_train)) if n_train >= 2 else 0
-        out["train"][synset] = train[:n_train - n_val]
-        out["val"][synset] = train[n_train - n_val:]
-        out["test"][synset] = test
-    return out
-
-
 def _resolve_categories(categories) -> list[str]:
     if categories is None:
         return list(CATEGORIES.values())
