@@ -76,12 +76,15 @@ def _as_mesh(parts_or_mesh, colors) -> tuple[trimesh.Trimesh, np.ndarray]:
     colors = np.asarray(colors, float)
     if colors.ndim == 1:
         colors = np.broadcast_to(colors, (len(parts), 3))
-    if colors.shape != (len(parts), 3):
-        raise ValueError(f"colors must have shape ({len(parts)}, 3) (one RGB per part), got {colors.shape}")
+    n_faces = sum(len(p.faces) for p in parts)
+    if colors.shape not in ((len(parts), 3), (n_faces, 3)):
+        raise ValueError(f"colors must have shape ({len(parts)}, 3) (one RGB per part) or ({n_faces}, 3) (one "
+                         f"per face of the concatenated parts), got {colors.shape}")
     if colors.max() > 1.0:
         colors = colors / 255.0
     mesh = parts[0] if len(parts) == 1 else trimesh.util.concatenate(parts)
-    face_color = np.repeat(colors, [len(p.faces) for p in parts], axis=0)
+    per_face = len(colors) == n_faces  # (P == F: each part is one face, both readings agree)
+    face_color = colors if per_face else np.repeat(colors, [len(p.faces) for p in parts], axis=0)
     return mesh, face_color
 
 
@@ -99,7 +102,7 @@ def render_views(parts_or_mesh, colors, views: Sequence[tuple[float, float, floa
     """Render several views of one object.
 
     parts_or_mesh: a ``trimesh.Trimesh`` or a list of them (parts; any triangle meshes).
-    colors: (P, 3) RGB per part in [0, 1] (or 0–255), one row per part; None = grey.
+    colors: (P, 3) RGB per part, or (F, 3) per face of the concatenated parts, in [0, 1] (or 0–255); None = grey.
     views: (azimuth, elevation, distance_ratio) per view, degrees.
     lights: one dict per view (``direction`` (3,) towards the light, ``ambient``, ``diffuse``); when None they
         are drawn from ``rng`` (default: a fixed light from the camera side).
