@@ -8,7 +8,7 @@ Item layout (one view; frames and units in :mod:`psvh.geometry`):
 
 * ``image``: float32 (3, 128, 128) in [0, 1], the rendering centre-cropped 137 → 128 and composited on a plain
   white background or, with probability ``background_prob``, on a random natural-image crop;
-* ``silhouette``: float32 (1, 128, 128), alpha > 127;
+* ``silhouette``: float32 (1, 128, 128), alpha > ``ALPHA_THRESHOLD`` (127);
 * ``voxels``: float32 (1, 32, 32, 32) in {0, 1}, indexed [x, y, z] of the unit grid;
 * ``pose``: float32 (6,) GT pose in grid units for this crop; ``K``: float32 (3, 3) of the crop;
 * ``category``: int64 index into the data module's category list; ``model_index``, ``view``: int64.
@@ -31,7 +31,7 @@ from torch.utils.data import Dataset, Sampler
 
 from psvh.data.backgrounds import random_crop
 from psvh.data.doctor import load_model_views
-from psvh.data.r2n2 import ModelRecord, Problem, R2N2Error
+from psvh.data.r2n2 import ALPHA_THRESHOLD, ModelRecord, Problem, R2N2Error
 from psvh.geometry import crop_intrinsics, r2n2_intrinsics, r2n2_pose
 
 log = logging.getLogger(__name__)
@@ -225,7 +225,7 @@ class R2N2Views(Dataset):
         pose[4] -= dy
         return {
             "image": torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1))),
-            "silhouette": torch.from_numpy((rgba[..., 3] > 127).astype(np.float32))[None],
+            "silhouette": torch.from_numpy((rgba[..., 3] > ALPHA_THRESHOLD).astype(np.float32))[None],
             "voxels": torch.from_numpy(self.index.voxels[m].astype(np.float32))[None],
             "pose": pose,
             "K": self.K,

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from psvh.data.r2n2 import (IMAGE_SIZE, ModelRecord, Problem, R2N2Error, read_metadata, read_rgba,
+from psvh.data.r2n2 import (ALPHA_THRESHOLD, IMAGE_SIZE, ModelRecord, Problem, R2N2Error, read_metadata, read_rgba,
                             read_voxels, rgba_to_image_and_silhouette, scan_tree)
 from psvh.geometry import r2n2_intrinsics, r2n2_pose
 from psvh.hull import visual_hull
@@ -74,7 +74,7 @@ def gt_hull_recalls(voxels, meta: np.ndarray, rgba: np.ndarray, samples_per_voxe
     """Per sample count (1 = voxel centre, 27 = voxel cube), the mean over views of the fraction of GT voxels
     inside the GT hull (H ≥ 0.5). The GT poses and masks are built once for all counts."""
     V, size = rgba.shape[0], rgba.shape[1]
-    silhouettes = torch.from_numpy(rgba[..., 3] > 127).to(torch.float32)[:, None]
+    silhouettes = torch.from_numpy(rgba[..., 3] > ALPHA_THRESHOLD).to(torch.float32)[:, None]
     K = r2n2_intrinsics(size).expand(V, 3, 3)
     m = torch.from_numpy(meta).to(torch.float32)
     pose = r2n2_pose(m[:, 0], m[:, 1], m[:, 3], torch.full((V,), voxels.scale), voxels.center_offset, K,

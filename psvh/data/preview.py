@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from psvh.data.doctor import load_model_views
-from psvh.data.r2n2 import SYNSETS, R2N2Error, scan_tree
+from psvh.data.r2n2 import ALPHA_THRESHOLD, SYNSETS, R2N2Error, scan_tree
 from psvh.geometry import project_points, pose_to_rt, r2n2_intrinsics, r2n2_pose, unit_grid_centers
 from psvh.hull import visual_hull
 
@@ -68,7 +68,7 @@ def contact_sheet(root: str | Path, out: str | Path, per_category: int = 3, view
         m = torch.from_numpy(meta[v])
         pose = r2n2_pose(m[None, 0], m[None, 1], m[None, 3], torch.tensor([voxels.scale], dtype=torch.float64),
                          voxels.center_offset, K[None], m[None, 2])[0]
-        silhouette = rgba[v, ..., 3] > 127
+        silhouette = rgba[v, ..., 3] > ALPHA_THRESHOLD
         hull = visual_hull(torch.from_numpy(silhouette)[None, None].double(), pose[None], K[None])[0, 0].numpy()
         image = rgba[v, ..., :3] / 255.0 * (rgba[v, ..., 3:] / 255.0) + (1 - rgba[v, ..., 3:] / 255.0)
         panels = [(image, None, f"{SYNSETS.get(synset, synset)} {record.model[:8]}"),
