@@ -38,6 +38,7 @@ from psvh.data.render import random_light, render_views
 from psvh.data.shapes import CATEGORIES, SYNSET_TO_NAME, generate_shape
 from psvh.data.split import split_ids
 from psvh.data.voxelize import voxelize
+from psvh.io import atomic_write_text
 
 VERSION = "1"
 N_VIEWS = 24
@@ -141,9 +142,8 @@ def _resolve_categories(categories) -> list[str]:
 
 
 def _write_json_atomic(path: Path, obj) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2) + "\n")
-    os.replace(tmp, path)
+    """``obj`` as indented JSON, written by :func:`psvh.io.atomic_write_text` (temp file, fsync, rename)."""
+    atomic_write_text(path, json.dumps(obj, indent=2) + "\n")
 
 
 def generate_dataset(root: str | os.PathLike, models_per_category: int, seed: int = 0, workers: int = 1,
