@@ -3,6 +3,10 @@
 _target_: psvh.data.datamodule.R2N2DataModule
 root: ${paths.cache_dir}/synthetic-n${data.generate.models_per_category}-seed${data.generate.seed}
 categories: [car, airplane, chair, couch]
+# Extra categories for your own trees (python -m psvh.data.prepare): name -> synset folder under
+# ShapeNetRendering/ and ShapeNetVox32/, merged over the built-in R2N2 table (airplane: "02691156", ...).
+# Quote the id so leading zeros survive. e.g. data.synsets='{mycups: "93469159"}' data.categories=[mycups]
+synsets: null
 generate:
   models_per_category: 100
   seed: ${seed}

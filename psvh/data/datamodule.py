@@ -86,6 +86,8 @@ class R2N2DataModule(L.LightningDataModule):
         max_models_per_category: cap per split and category (None = all), for quick runs.
         on_bad_file: ``error`` (stop before training, listing every bad path) or ``skip`` (leave out, count).
         seed: seed for augmentation.
+        synsets: extra categories, name -> synset folder id (quoted: "02691156" keeps its zero), merged over
+            the built-in R2N2 table (:data:`psvh.data.r2n2.CATEGORY_TO_SYNSET`); None = the table only.
     """
 
     def __init__(self, root: str, categories: list[str], generate: dict | None = None, batch_size: int = 32,
@@ -93,14 +95,17 @@ class R2N2DataModule(L.LightningDataModule):
                  crop_shift: int = 0, background_prob: float = 0.5, backgrounds_dir: str | None = None,
                  test_background: str = "clean", test_split: str = "test", views: int | None = None,
                  max_models_per_category: int | None = None, on_bad_file: str = "error", seed: int = 0,
-                 splits: str = "protocol", cache_dir: str | None = None):
+                 splits: str = "protocol", cache_dir: str | None = None, synsets: dict | None = None):
         super().__init__()
         self.root = Path(root)
-        self.synsets = [CATEGORY_TO_SYNSET.get(c, c) for c in categories]
-        unknown = [c for c, s in zip(categories, self.synsets) if s not in SYNSETS]
+        extra = {str(name): str(folder) for name, folder in (synsets or {}).items()}
+        to_synset, to_name = {**CATEGORY_TO_SYNSET, **extra}, {**SYNSETS, **{f: n for n, f in extra.items()}}
+        self.synsets = [to_synset.get(c, c) for c in categories]
+        unknown = [c for c, s in zip(categories, self.synsets) if s not in to_name]
         if unknown:
-            raise ValueError(f"unknown categories {unknown}; choose from {sorted(CATEGORY_TO_SYNSET)}")
-        self.category_names = [SYNSETS[s] for s in self.synsets]
+            raise ValueError(f"unknown categories {unknown}; choose from {sorted(to_synset)} or add them to "
+                             f"data.synsets as name: \"folder id\" (e.g. data.synsets={{{unknown[0]}: \"90000001\"}})")
+        self.category_names = [to_name[s] for s in self.synsets]
         generate = dict(generate or {})
         self.generate = generate if generate.pop("enabled", True) and generate else None
         self.batch_size, self.num_workers = batch_size, num_workers

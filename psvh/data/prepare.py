@@ -24,7 +24,8 @@ Per mesh, written in exactly the layout :mod:`psvh.data.generate` writes (and wi
   first (``trimesh.repair.fix_normals``), so flipped normals do not change the voxels.
 * **Model id**: md5 of the file's bytes (32 hex), so the id survives renaming or moving the file, and two
   byte-identical files are one model (the second is reported as a duplicate).
-* ``ROOT/split.json``: :func:`psvh.data.generate.split_ids` over every complete model of the tree.
+* ``ROOT/split.json``: :func:`psvh.data.split.split_ids` (the generator's rule) over every complete model
+  of the tree.
 
 Resumable (a complete model is skipped, same two-rename protocol as the generator), parallel with
 ``--workers`` (output bytes do not depend on it), deterministic: per model, cameras and lights come from
@@ -52,9 +53,10 @@ from scipy import ndimage
 
 from psvh.data.binvox import write_binvox
 from psvh.data.generate import (IMAGE_SIZE, N_VIEWS, PROTOCOL, TMP_DIR, _model_dirs, _write_json_atomic,
-                                is_complete, metadata_text, png_bytes, sample_views, split_ids)
+                                is_complete, metadata_text, png_bytes, sample_views)
 from psvh.data.r2n2 import CATEGORY_TO_SYNSET, VOXEL_DIR
 from psvh.data.render import random_light, render_views
+from psvh.data.split import split_ids
 from psvh.data.voxelize import normalize_parts, voxelize
 
 MESH_SUFFIXES = (".obj", ".glb", ".gltf", ".ply", ".stl", ".off")
@@ -234,7 +236,7 @@ def _write_model_files(root: Path, synset: str, mid: str, cams, images, occ, tra
 
 # --------------------------------------------------------------------------------------------- tree
 def write_split(root: Path, seed: int) -> dict:
-    """``ROOT/split.json`` from :func:`psvh.data.generate.split_ids` over every complete model of the tree."""
+    """``ROOT/split.json``: :func:`psvh.data.split.split_ids` over every complete model of the tree."""
     ids: dict[str, list[str]] = {}
     vox = root / VOXEL_DIR
     for sdir in sorted(p for p in vox.iterdir() if p.is_dir()) if vox.is_dir() else []:
