@@ -30,8 +30,7 @@ import torch
 from torch.utils.data import Dataset, Sampler
 
 from psvh.data.backgrounds import random_crop
-from psvh.data.doctor import load_model_views
-from psvh.data.r2n2 import ALPHA_THRESHOLD, ModelRecord, Problem, R2N2Error
+from psvh.data.r2n2 import ALPHA_THRESHOLD, ModelRecord, Problem, R2N2Error, load_model_views
 from psvh.geometry import crop_intrinsics, r2n2_intrinsics, r2n2_pose
 
 log = logging.getLogger(__name__)

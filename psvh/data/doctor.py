@@ -27,20 +27,10 @@ from tqdm import tqdm
 
 from psvh.data.r2n2 import (ALPHA_THRESHOLD, IMAGE_SIZE, ModelRecord, Problem, R2N2Error, read_metadata, read_rgba,
                             read_voxels, rgba_to_image_and_silhouette, scan_tree)
+from psvh.data.r2n2 import load_model_views  # noqa: F401  (moved to the reader; kept importable from here)
 from psvh.geometry import r2n2_intrinsics, r2n2_pose
 from psvh.hull import visual_hull
 from psvh.io import atomic_write_text
-
-
-def load_model_views(record: ModelRecord, image_size: int = IMAGE_SIZE):
-    """Read and validate everything of one model: (voxels, metadata (V, 5), rgba (V, H, W, 4)).
-
-    Raises :class:`R2N2Error` naming the first bad file; :func:`check_model` collects all of them.
-    """
-    voxels = read_voxels(record)
-    meta = read_metadata(record.metadata_path, views=len(record.image_names))
-    rgba = np.stack([read_rgba(record.rendering_dir / name, image_size) for name in record.image_names])
-    return voxels, meta, rgba
 
 
 def check_model(record: ModelRecord, image_size: int = IMAGE_SIZE) -> tuple[dict | None, list[Problem]]:

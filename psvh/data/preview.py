@@ -15,8 +15,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from psvh.data.doctor import load_model_views
-from psvh.data.r2n2 import ALPHA_THRESHOLD, SYNSETS, R2N2Error, scan_tree
+from psvh.data.r2n2 import ALPHA_THRESHOLD, SYNSETS, R2N2Error, load_model_views, scan_tree
 from psvh.geometry import project_points, pose_to_rt, r2n2_intrinsics, r2n2_pose, unit_grid_centers
 from psvh.hull import visual_hull
 

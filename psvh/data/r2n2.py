@@ -141,6 +141,19 @@ def read_voxels(record: ModelRecord) -> Voxels:
         raise R2N2Error(str(exc)) from exc
 
 
+def load_model_views(record: ModelRecord, image_size: int = IMAGE_SIZE) -> tuple[Voxels, np.ndarray, np.ndarray]:
+    """Read and validate everything of one model: (voxels, metadata float (V, 5), rgba uint8 (V, H, W, 4)),
+    V = ``len(record.image_names)``.
+
+    Raises :class:`R2N2Error` naming the first bad file; :func:`psvh.data.doctor.check_model` collects all of
+    them.
+    """
+    voxels = read_voxels(record)
+    meta = read_metadata(record.metadata_path, views=len(record.image_names))
+    rgba = np.stack([read_rgba(record.rendering_dir / name, image_size) for name in record.image_names])
+    return voxels, meta, rgba
+
+
 def scan_tree(root: str | os.PathLike, synsets: list[str] | None = None,
               check_files: bool = True) -> tuple[list[ModelRecord], list[Problem]]:
     """List the models of an R2N2 tree, and the problems found without reading pixel data.

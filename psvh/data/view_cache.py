@@ -32,8 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from psvh.data.dataset import ARRAY_FIELDS, ModelIndex
-from psvh.data.doctor import load_model_views
-from psvh.data.r2n2 import IMAGE_SIZE, ModelRecord, Problem, R2N2Error
+from psvh.data.r2n2 import IMAGE_SIZE, ModelRecord, Problem, R2N2Error, load_model_views
 
 log = logging.getLogger(__name__)
 

@@ -95,3 +95,13 @@ def test_real_tree_reads_with_test_split_all(real_r2n2_root):
     test = dm.datasets["test"]
     assert len(test) == 72 and set(test.index.category.tolist()) == {0, 1, 2}
     assert np.isclose(test.pose[:, :, 5].min().item(), 1.75 * 0.65 / test.index.scale.max(), rtol=0.3)
+
+
+def test_reader_imports_no_cli_module():
+    import subprocess
+    import sys
+
+    cli = ("psvh.data.doctor", "psvh.data.preview", "psvh.data.generate")
+    code = f"import sys, psvh.data.datamodule, psvh.data.view_cache; print(sorted(set({cli}) & set(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"

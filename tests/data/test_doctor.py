@@ -113,7 +113,8 @@ def test_real_tree_is_healthy(real_report):
 def test_voxel_recall_still_catches_a_wrong_camera(real_r2n2_root, what, perturb):
     """The conservative 27-sample test must not hide disagreeing cameras: on the real airplane (thin wings)
     a camera a few degrees or 13 % off drops it from 0.99 to ≤ 0.93."""
-    from psvh.data.doctor import gt_hull_recalls, load_model_views
+    from psvh.data.doctor import gt_hull_recalls
+    from psvh.data.r2n2 import load_model_views
     from psvh.data.r2n2 import scan_tree
     records, _ = scan_tree(real_r2n2_root)
     airplane = next(r for r in records if r.synset == "02691156")

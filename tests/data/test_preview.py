@@ -25,7 +25,7 @@ def test_voxel_view_lands_inside_the_silhouette(tmp_path):
     import numpy as np
     import torch
 
-    from psvh.data.doctor import load_model_views
+    from psvh.data.r2n2 import load_model_views
     from psvh.data.r2n2 import scan_tree
     from psvh.geometry import r2n2_intrinsics, r2n2_pose
 
