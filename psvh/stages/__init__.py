@@ -5,6 +5,4 @@ from psvh.stages.finetune import FinetuneStage
 from psvh.stages.module import ReconstructionModule, rnet_input_maps
 from psvh.stages.refine import RefineStage
 
-STAGES = {"coarse": CoarseStage, "refine": RefineStage, "finetune": FinetuneStage, "eval": ReconstructionModule}
-
-__all__ = ["CoarseStage", "RefineStage", "FinetuneStage", "ReconstructionModule", "rnet_input_maps", "STAGES"]
+__all__ = ["CoarseStage", "RefineStage", "FinetuneStage", "ReconstructionModule", "rnet_input_maps"]
