@@ -273,7 +273,13 @@ def prepare(inputs, out: str | os.PathLike, category: str, synset: str | None = 
         ctx = multiprocessing.get_context("fork" if "fork" in methods else None)
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
             futures = {pool.submit(prepare_model, f, *args): i for i, f in enumerate(files)}
-            done = {futures[fut]: fut.result() for fut in as_completed(futures)}
+            done = {}
+            for fut in as_completed(futures):
+                i = futures[fut]
+                try:
+                    done[i] = fut.result()
+                except Exception as exc:  # a dead worker breaks the pool: its unfinished meshes are reported
+                    done[i] = Result(str(files[i]), None, "skipped", f"worker failed ({type(exc).__name__}: {exc})")
         results = [done[i] for i in range(len(files))]
     seen: dict[str, str] = {}
     for i, r in enumerate(results):   # in input order, whatever the workers did
