@@ -83,6 +83,8 @@ def _data_identity(cfg: DictConfig) -> dict:
         data.pop(k, None)
     if data.get("splits") == "protocol":  # the default, as before the option existed: keys stay valid
         data.pop("splits")
+    if data.get("synsets") is None:  # no extra categories (the default): keys stay valid
+        data.pop("synsets", None)
     data["root"] = str(Path(data["root"]).resolve())
     return data
 
