@@ -30,7 +30,7 @@ import torch
 from torch.utils.data import Dataset, Sampler
 
 from psvh.data.backgrounds import random_crop
-from psvh.data.r2n2 import ALPHA_THRESHOLD, ModelRecord, Problem, R2N2Error, load_model_views
+from psvh.data.r2n2 import ALPHA_THRESHOLD, ModelRecord, Problem, R2N2Error, load_model_views_or_problem
 from psvh.geometry import crop_intrinsics, r2n2_intrinsics, r2n2_pose
 
 log = logging.getLogger(__name__)
@@ -98,15 +98,8 @@ def build_index(records: list[ModelRecord], category_of: dict[str, int], views: 
     if on_bad_file not in ("error", "skip"):
         raise ValueError(f"data.on_bad_file must be 'error' or 'skip', got {on_bad_file!r}")
 
-    def load(record: ModelRecord):
-        try:
-            return load_model_views(record), None
-        except R2N2Error as exc:
-            path, _, error = str(exc).partition(": ")
-            return None, Problem(path, error)
-
     with ThreadPoolExecutor(max(1, workers)) as pool:
-        loaded = list(pool.map(load, records))
+        loaded = list(pool.map(load_model_views_or_problem, records))
     problems = [p for _, p in loaded if p is not None]
     if views is not None:
         for (data, _), record in zip(loaded, records):

@@ -154,6 +154,16 @@ def load_model_views(record: ModelRecord, image_size: int = IMAGE_SIZE) -> tuple
     return voxels, meta, rgba
 
 
+def load_model_views_or_problem(record: ModelRecord) -> tuple[tuple | None, Problem | None]:
+    """:func:`load_model_views`, with its error as a :class:`Problem` instead: ``(views, None)`` or
+    ``(None, Problem(bad path, what is wrong))``, for loaders that collect every bad model before failing."""
+    try:
+        return load_model_views(record), None
+    except R2N2Error as exc:
+        path, _, error = str(exc).partition(": ")
+        return None, Problem(path, error)
+
+
 def scan_tree(root: str | os.PathLike, synsets: list[str] | None = None,
               check_files: bool = True) -> tuple[list[ModelRecord], list[Problem]]:
     """List the models of an R2N2 tree, and the problems found without reading pixel data.

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from psvh.data.dataset import ARRAY_FIELDS, ModelIndex
-from psvh.data.r2n2 import IMAGE_SIZE, ModelRecord, Problem, R2N2Error, load_model_views
+from psvh.data.r2n2 import IMAGE_SIZE, ModelRecord, Problem, R2N2Error, load_model_views_or_problem
 
 log = logging.getLogger(__name__)
 
@@ -96,14 +96,6 @@ def _wait(folder: Path, timeout_s: float, poll_s: float) -> None:
         time.sleep(poll_s)
 
 
-def _load(record: ModelRecord):
-    try:
-        return load_model_views(record), None
-    except R2N2Error as exc:
-        path, _, error = str(exc).partition(": ")
-        return None, Problem(path, error)
-
-
 def _build(folder: Path, records: list[ModelRecord], category_of: dict[str, int], views: int | None,
            workers: int) -> None:
     started = time.perf_counter()
@@ -123,7 +115,8 @@ def _build(folder: Path, records: list[ModelRecord], category_of: dict[str, int]
         with ThreadPoolExecutor(max(1, workers)) as pool:
             window = max(1, workers) * 4  # bounded read-ahead: decoded models are written out as they come
             for start in range(0, M, window):
-                for i, (data, problem) in enumerate(pool.map(_load, records[start:start + window]), start):
+                batch = pool.map(load_model_views_or_problem, records[start:start + window])
+                for i, (data, problem) in enumerate(batch, start):
                     if data is None:
                         load_problems.append(problem)
                         n_loaded.append(None)
