@@ -100,6 +100,14 @@ def write_model(root: str | os.PathLike, synset: str, index: int, seed: int, vie
     if is_complete(root, synset, mid):
         return mid
     _, cams, images, (occ, translate, scale) = build_model(synset, index, seed, views, image_size)
+    write_model_files(root, synset, mid, cams, images, occ, translate, scale)
+    return mid
+
+
+def write_model_files(root: Path, synset: str, mid: str, cams, images, occ, translate, scale) -> None:
+    """One model's files in the R2N2 layout: built in ROOT/.psvh_tmp, then the voxel folder renamed into place,
+    then the rendering folder (last: its presence marks the model complete). Used by :mod:`psvh.data.prepare`
+    too."""
     tmp = root / TMP_DIR / f"{synset}_{mid}"
     if tmp.exists():
         shutil.rmtree(tmp)
@@ -120,7 +128,6 @@ def write_model(root: str | os.PathLike, synset: str, index: int, seed: int, vie
     os.rename(tmp / "vox", final_vox)
     os.rename(tmp / "render", final_ren)   # last: its presence marks the model complete
     shutil.rmtree(tmp)
-    return mid
 
 
 # --------------------------------------------------------------------------------------------- dataset

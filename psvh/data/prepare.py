@@ -51,9 +51,8 @@ import numpy as np
 import trimesh
 from scipy import ndimage
 
-from psvh.data.binvox import write_binvox
-from psvh.data.generate import (IMAGE_SIZE, N_VIEWS, PROTOCOL, TMP_DIR, _model_dirs, _write_json_atomic,
-                                is_complete, metadata_text, png_bytes, sample_views)
+from psvh.data.generate import (IMAGE_SIZE, N_VIEWS, PROTOCOL, TMP_DIR, _write_json_atomic, is_complete, sample_views,
+                                write_model_files)
 from psvh.data.r2n2 import CATEGORY_TO_SYNSET, VOXEL_DIR
 from psvh.data.render import random_light, render_views
 from psvh.data.split import split_ids
@@ -207,31 +206,8 @@ def prepare_model(path: str | os.PathLike, root: str | os.PathLike, synset: str,
         return Result(str(path), mid, "skipped", str(exc))
     except Exception as exc:  # one bad mesh must not lose the others
         return Result(str(path), mid, "skipped", f"{type(exc).__name__}: {exc}")
-    _write_model_files(root, synset, mid, cams, images, occ, translate, scale)
+    write_model_files(root, synset, mid, cams, images, occ, translate, scale)
     return Result(str(path), mid, "written")
-
-
-def _write_model_files(root: Path, synset: str, mid: str, cams, images, occ, translate, scale) -> None:
-    """The generator's protocol: build in ROOT/.psvh_tmp, rename the voxel folder, then the rendering folder."""
-    tmp = root / TMP_DIR / f"{synset}_{mid}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    rdir = tmp / "render" / "rendering"
-    rdir.mkdir(parents=True)
-    names = [f"{i:02d}.png" for i in range(len(cams))]
-    for name, img in zip(names, images):
-        (rdir / name).write_bytes(png_bytes(img))
-    (rdir / "rendering_metadata.txt").write_text(metadata_text(cams))
-    (rdir / "renderings.txt").write_text("".join(n + "\n" for n in names))
-    write_binvox(tmp / "vox" / "model.binvox", occ, translate, scale)
-    final_ren, final_vox = _model_dirs(root, synset, mid)
-    for d in (final_ren, final_vox):
-        if d.exists():
-            shutil.rmtree(d)
-        d.parent.mkdir(parents=True, exist_ok=True)
-    os.rename(tmp / "vox", final_vox)
-    os.rename(tmp / "render", final_ren)
-    shutil.rmtree(tmp)
 
 
 # --------------------------------------------------------------------------------------------- tree
