@@ -24,6 +24,7 @@ test_background: clean  # clean | images (paper Table 2)
 test_split: test        # test | val | all
 splits: protocol        # protocol: 3D-R2N2 split (or ROOT/split.json) | all: every model in train, val and
                         # test (one model per category samples); warns: such results are not held out
+split_file: null        # a Pix2Vox ShapeNet.json to split by; null = ROOT/ShapeNet.json if any (ROOT/split.json wins)
 cache_dir: ${paths.cache_dir}  # memory-mapped rendering cache (CACHE_DIR/views/<key>), built once by rank 0
                                # and shared by all ranks; null = decode into memory in every process
 views: null

@@ -2,6 +2,15 @@
 
 Default source: the photographs bundled with scikit-image (no download). ``backgrounds_dir`` points at a
 user's folder of JPEG/PNG images (e.g. SUN397) instead.
+
+Test backgrounds are held out: the photo list is split once, by a fixed rule, into a training pool and a
+held-out pool (:func:`split_pool`), and the data module blends training images with the first and val/test
+images (Table 2) with the second only, so no test background is ever seen in training. The rule: sort the
+photo names (scikit-image photo names, or paths relative to ``backgrounds_dir``); the photo at sorted index
+``i`` is held out when ``i % 5 == min(2, n - 1)`` — every fifth photo (~20 %), at least one, and with n ≥ 2
+at least one left to train on. It depends only on the names, not on which photos load, so a photo that fails
+to read never moves another across the split. For the 14 scikit-image photos: camera, grass and rocket are
+held out; for a folder of 3 images, the third.
 """
 
 from __future__ import annotations
@@ -39,26 +48,55 @@ def _shrink(array: np.ndarray, max_side: int) -> np.ndarray:
                                                     Image.BILINEAR))
 
 
+POOLS = ("all", "train", "heldout")
+
+
+def split_pool(names: list[str]) -> tuple[list[str], list[str]]:
+    """The fixed split of a photo list (module docstring): ``(train, heldout)`` names, each sorted.
+
+    Raises ValueError when fewer than 2 names leave a side empty.
+    """
+    ordered = sorted(names)
+    n = len(ordered)
+    if n < 2:
+        raise ValueError(f"{n} background photo(s): at least 2 are needed so that the test backgrounds are held "
+                         "out from training; add photos to data.backgrounds_dir")
+    k = min(2, n - 1)
+    return ([m for i, m in enumerate(ordered) if i % 5 != k], [m for i, m in enumerate(ordered) if i % 5 == k])
+
+
 def load_backgrounds(backgrounds_dir: str | Path | None = None, min_side: int = 128,
-                     max_side: int = 320) -> list[np.ndarray]:
+                     max_side: int = 320, pool: str = "all") -> list[np.ndarray]:
     """Background photos as uint8 (H, W, 3) arrays, each at least ``min_side`` on both sides.
 
-    Raises FileNotFoundError naming ``backgrounds_dir`` when it holds no usable image.
+    Args:
+        pool: ``train`` (for training images), ``heldout`` (for val / test images, never seen in training) or
+            ``all`` (every photo; not for training runs that are tested on backgrounds).
+
+    Raises FileNotFoundError naming ``backgrounds_dir`` when it holds no usable image (or none in ``pool``).
     """
+    if pool not in POOLS:
+        raise ValueError(f"pool must be one of {POOLS}, got {pool!r}")
     images: list[np.ndarray] = []
     if backgrounds_dir is None:
         import skimage.data
 
-        for name in SKIMAGE_PHOTOS:
+        names = list(SKIMAGE_PHOTOS) if pool == "all" else split_pool(list(SKIMAGE_PHOTOS))[pool == "heldout"]
+        for name in names:
             try:
                 loaded = getattr(skimage.data, name)()
             except Exception as exc:  # a photo that needs a download in this scikit-image version
                 log.debug("skimage.data.%s unavailable: %s", name, exc)
                 continue
             images.append(_to_rgb_uint8(loaded[0] if isinstance(loaded, tuple) else loaded))
+        where = f"scikit-image photos {names}"
     else:
         folder = Path(backgrounds_dir)
         paths = sorted(p for p in folder.rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES) if folder.is_dir() else []
+        if pool != "all" and paths:
+            by_name = {p.relative_to(folder).as_posix(): p for p in paths}
+            keep = set(split_pool(list(by_name))[pool == "heldout"])
+            paths = [p for name, p in sorted(by_name.items()) if name in keep]
         for p in paths:
             try:
                 with Image.open(p) as im:
@@ -66,10 +104,14 @@ def load_backgrounds(backgrounds_dir: str | Path | None = None, min_side: int = 
             except OSError as exc:
                 log.warning("skipping unreadable background %s: %s", p, exc)
         if not images:
-            raise FileNotFoundError(f"{folder}: no readable background images (jpg/png); "
+            raise FileNotFoundError(f"{folder}: no readable background images (jpg/png) in the {pool} pool; "
                                     "set data.backgrounds_dir to a folder of photos, or null for the bundled ones")
+        where = str(folder)
     images = [_shrink(im, max_side) for im in images]
-    return [im for im in images if min(im.shape[:2]) >= min_side]
+    images = [im for im in images if min(im.shape[:2]) >= min_side]
+    if not images:
+        raise FileNotFoundError(f"{where}: no background photo of at least {min_side} px a side in the {pool} pool")
+    return images
 
 
 def random_crop(backgrounds: list[np.ndarray], size: int, rng: np.random.Generator) -> np.ndarray:

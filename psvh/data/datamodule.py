@@ -86,6 +86,10 @@ class R2N2DataModule(L.LightningDataModule):
         max_models_per_category: cap per split and category (None = all), for quick runs.
         on_bad_file: ``error`` (stop before training, listing every bad path) or ``skip`` (leave out, count).
         seed: seed for augmentation.
+        split_file: a Pix2Vox ``ShapeNet.json`` (per synset: train / val / test ids) to split by; None = use
+            ``ROOT/ShapeNet.json`` when present. ``ROOT/split.json`` takes precedence over both; without any
+            file the 3D-R2N2 protocol rule applies. ``protocol()`` records the source and the counts of listed
+            models missing on disk and of unlisted models (:mod:`psvh.data.split_files`).
         synsets: extra categories, name -> synset folder id (quoted: "02691156" keeps its zero), merged over
             the built-in R2N2 table (:data:`psvh.data.r2n2.CATEGORY_TO_SYNSET`); None = the table only.
     """
@@ -95,7 +99,8 @@ class R2N2DataModule(L.LightningDataModule):
                  crop_shift: int = 0, background_prob: float = 0.5, backgrounds_dir: str | None = None,
                  test_background: str = "clean", test_split: str = "test", views: int | None = None,
                  max_models_per_category: int | None = None, on_bad_file: str = "error", seed: int = 0,
-                 splits: str = "protocol", cache_dir: str | None = None, synsets: dict | None = None):
+                 splits: str = "protocol", cache_dir: str | None = None, synsets: dict | None = None,
+                 split_file: str | None = None):
         super().__init__()
         self.root = Path(root)
         extra = {str(name): str(folder) for name, folder in (synsets or {}).items()}
@@ -127,6 +132,9 @@ class R2N2DataModule(L.LightningDataModule):
         self.datasets: dict[str, R2N2Views] = {}
         self.problems: list[Problem] = []
         self.split: dict | None = None
+        self.split_file = split_file
+        self.split_source: str | None = None  # set by _load_split: split.json | pix2vox:<name> | protocol | all
+        self.split_counts: dict = {}
 
     # ------------------------------------------------------------------ preparation
     def prepare_data(self) -> None:
@@ -142,22 +150,39 @@ class R2N2DataModule(L.LightningDataModule):
                             "ShapeNetRendering/ and ShapeNetVox32/ (or use data=synthetic)")
 
     def _load_split(self, records: list[ModelRecord]) -> dict:
+        """The split and where it came from (``self.split_source``, ``self.split_counts``), by precedence:
+        ``ROOT/split.json`` > a Pix2Vox ``ShapeNet.json`` (``split_file``, else ``ROOT/ShapeNet.json``) > the
+        3D-R2N2 protocol rule (:mod:`psvh.data.split_files`)."""
+        from psvh.data import split_files
+
+        on_disk: dict[str, set[str]] = {}
+        for r in records:
+            on_disk.setdefault(r.synset, set()).add(r.model)
+        self.split_counts = {"split_listed_missing": 0, "split_unlisted_on_disk": 0, "split_val_carved": False}
         if self.splits == "all":
             log.warning("data.splits=all: every model is in train, val and test, so the results are NOT held "
                         "out (a smoke test of the pipeline on a handful of models, not a benchmark)")
-            every: dict[str, list[str]] = {}
-            for r in records:
-                every.setdefault(r.synset, []).append(r.model)
-            return {s: {k: sorted(v) for k, v in every.items()} for s in SPLITS}
-        split_file = self.root / "split.json"
-        if split_file.is_file():
-            try:
-                split = json.loads(split_file.read_text())
-                return {s: split[s] for s in SPLITS}
-            except (json.JSONDecodeError, KeyError) as exc:
-                raise R2N2Error(f"{split_file}: not a valid split file ({exc}); delete it to use the "
-                                "3D-R2N2 protocol split") from exc
-        return protocol_split(records)
+            self.split_source = "all"
+            return {s: {k: sorted(v) for k, v in on_disk.items()} for s in SPLITS}
+        ours, pix2vox = self.root / "split.json", (Path(self.split_file) if self.split_file is not None
+                                                   else self.root / "ShapeNet.json")
+        if self.split_file is not None and not pix2vox.is_file():
+            raise R2N2Error(f"data.split_file={self.split_file}: no such file; set it to a Pix2Vox ShapeNet.json "
+                            "or null")
+        if ours.is_file():
+            if self.split_file is not None:
+                log.warning("data.split_file=%s is ignored: %s exists and takes precedence; delete it to use "
+                            "the file", self.split_file, ours)
+            split, self.split_source = split_files.read_ours(ours), "split.json"
+        elif pix2vox.is_file():
+            split, carved = split_files.read_pix2vox(pix2vox, self.synsets)
+            self.split_source = f"pix2vox:{pix2vox.name}"
+            self.split_counts["split_val_carved"] = carved
+        else:
+            self.split_source = "protocol"
+            return protocol_split(records)
+        self.split_counts.update(split_files.reconcile(split, on_disk, self.split_source))
+        return split
 
     def split_hash(self) -> str:
         """sha256 (12 hex) of the split actually used, for metrics.json's protocol record."""
@@ -186,8 +211,11 @@ class R2N2DataModule(L.LightningDataModule):
         records, problems = scan_tree(self.root, self.synsets)
         self.split = self._load_split(records)
         category_of = {s: i for i, s in enumerate(self.synsets)}
-        backgrounds = load_backgrounds(self.backgrounds_dir) if (
-            self.background_prob > 0 or self.test_background == "images") else []
+        # test backgrounds are held out: train blends the training pool, val/test the held-out one
+        backgrounds = {
+            "train": load_backgrounds(self.backgrounds_dir, pool="train") if self.background_prob > 0 else [],
+            "heldout": load_backgrounds(self.backgrounds_dir, pool="heldout")
+            if self.test_background == "images" else []}
         self.problems = list(problems)
         # test_split=all (e.g. a handful of real models) serves evaluation only
         for name in ("test",) if self.test_split == "all" else ("train", "val", "test"):
@@ -208,7 +236,7 @@ class R2N2DataModule(L.LightningDataModule):
             use_bg = self.background_prob if train else float(self.test_background == "images")
             self.datasets[name] = R2N2Views(
                 index, self.image_size, crop_shift=self.crop_shift if train else 0, background_prob=use_bg,
-                backgrounds=backgrounds, seed=self.seed + (0 if train else 1000 + SPLITS.index(name)),
+                backgrounds=backgrounds["train" if train else "heldout"], seed=self.seed + (0 if train else 1000 + SPLITS.index(name)),
                 deterministic=not train)
         if self.problems and self.on_bad_file == "error":
             self.datasets = {}
@@ -283,5 +311,5 @@ class R2N2DataModule(L.LightningDataModule):
                 "split_sha256_12": self.split_hash(), "test_objects": len(test.index),
                 "views_per_model": test.index.views, "test_images": len(test),
                 "test_background": self.test_background, "image_size": self.image_size, "splits": self.splits,
-                "skipped_bad_files": self.skipped_count}
+                "skipped_bad_files": self.skipped_count, "split_source": self.split_source, **self.split_counts}
 
