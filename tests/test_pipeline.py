@@ -84,7 +84,7 @@ def test_metrics_json(chain):
         assert at04["mean"] == pytest.approx(sum(at04["per_category"].values()) / 2, abs=1e-3)
     assert set(test["silhouette_iou"]["per_category"]) == {"car", "chair"}
     pose = test["pose"]
-    assert 0.0 <= pose["rotation_median_deg"] <= 180.0 and pose["translation_mean_pct"] >= 0.0
+    assert 0.0 <= pose["rotation_median_deg"] <= 180.0 and pose["translation_category_mean_pct"] >= 0.0
     assert set(pose["rotation_median_deg_per_category"]) == {"car", "chair"}
     assert set(metrics["before_refine"]) == {"iou", "pose", "silhouette_iou"}
     protocol = metrics["protocol"]

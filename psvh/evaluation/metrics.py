@@ -3,9 +3,11 @@
 All metrics are :class:`torchmetrics.Metric` subclasses whose states carry a ``dist_reduce_fx``, so ``compute()``
 gives the same result under DDP as in one process over all data. ``update`` is batched (no loops over samples).
 
-* **Category means.** Every metric keeps per-category sums; ``mean`` is the mean of the per-category means over
-  the categories that have samples (the paper's "Mean" column), not the mean over samples. A category with no
-  samples reads NaN and is left out of ``mean``.
+* **Two means, labelled.** Every metric keeps per-category sums; ``mean`` is the mean of the per-category means
+  over the categories that have samples (the paper's "Mean" column, the default everywhere) and ``sample_mean``
+  the mean over all samples (Pix2Vox's "overall"). They coincide only on a balanced split. A category with no
+  samples reads NaN and is left out of ``mean``. :class:`PoseError` names them ``<error>_category_mean_<unit>``
+  and ``<error>_sample_mean_<unit>`` (e.g. ``rotation_category_mean_deg``).
 * **IoU** of one sample at threshold ``t``: ``|{p ≥ t} ∧ gt| / |{p ≥ t} ∨ gt|``, with IoU = 1 when prediction
   and ground truth are both empty. 3D-R2N2 and the paper use ``p ≥ 0.4`` for voxels (SPEC §5–§6).
 * **Pose error** (Table 3): rotation error = geodesic angle (degrees) between R(pred) and R(gt); translation
@@ -169,10 +171,13 @@ class _CategoryMeanIoU(Metric):
         self.iou_sum.index_add_(0, category, iou)
         self.count += torch.bincount(category, minlength=self.num_categories)
 
-    def _compute_tables(self) -> tuple[Tensor, Tensor]:
-        """(C, T) per-category means (NaN where empty) and (T,) mean over non-empty categories."""
-        per_category = (self.iou_sum / self.count[:, None]).to(torch.get_default_dtype())
-        return per_category, _masked_mean(per_category, self.count)
+    def _compute_tables(self) -> tuple[Tensor, Tensor, Tensor]:
+        """(C, T) per-category means (NaN where empty), (T,) mean over non-empty categories and (T,) mean over
+        all samples (NaN before any sample)."""
+        dtype = torch.get_default_dtype()
+        per_category = (self.iou_sum / self.count[:, None]).to(dtype)
+        sample_mean = (self.iou_sum.sum(0) / self.count.sum()).to(dtype)
+        return per_category, _masked_mean(per_category, self.count), sample_mean
 
 
 class VoxelIoU(_CategoryMeanIoU):
@@ -182,7 +187,8 @@ class VoxelIoU(_CategoryMeanIoU):
     [0, 1], target the same shape in {0, 1}, category (B,) long in [0, num_categories).
 
     ``compute()`` → ``{"per_category": (C, T) mean IoU (NaN where a category has no samples), "count": (C,),
-    "mean": (T,) mean of the per-category means over categories with samples, "thresholds": (T,)}``.
+    "mean": (T,) mean of the per-category means over categories with samples (the paper's "Mean"),
+    "sample_mean": (T,) mean over all samples (Pix2Vox's "overall"), "thresholds": (T,)}``.
     ``validate_args=False`` skips the value checks (each costs a device sync), keeping the shape checks.
     """
 
@@ -191,8 +197,8 @@ class VoxelIoU(_CategoryMeanIoU):
         super().__init__(num_categories, thresholds, spatial_dims=3, validate_args=validate_args, **kwargs)
 
     def compute(self) -> dict[str, Tensor]:
-        per_category, mean = self._compute_tables()
-        return {"per_category": per_category, "count": self.count.clone(), "mean": mean,
+        per_category, mean, sample_mean = self._compute_tables()
+        return {"per_category": per_category, "count": self.count.clone(), "mean": mean, "sample_mean": sample_mean,
                 "thresholds": torch.tensor(self.thresholds, device=self.count.device)}
 
 
@@ -203,7 +209,7 @@ class SilhouetteIoU(_CategoryMeanIoU):
     {0, 1}, category (B,) long.
 
     ``compute()`` → ``{"per_category": (C,) mean IoU (NaN where empty), "count": (C,), "mean": () mean of the
-    per-category means over categories with samples, "threshold": ()}``.
+    per-category means over categories with samples, "sample_mean": () mean over all samples, "threshold": ()}``.
     """
 
     def __init__(self, num_categories: int, threshold: float = 0.5, validate_args: bool = True,
@@ -212,8 +218,9 @@ class SilhouetteIoU(_CategoryMeanIoU):
         self.threshold = float(threshold)
 
     def compute(self) -> dict[str, Tensor]:
-        per_category, mean = self._compute_tables()
+        per_category, mean, sample_mean = self._compute_tables()
         return {"per_category": per_category[:, 0], "count": self.count.clone(), "mean": mean[0],
+                "sample_mean": sample_mean[0],
                 "threshold": torch.tensor(self.threshold, device=self.count.device)}
 
 
@@ -245,9 +252,13 @@ class PoseError(Metric):
     ``update(pose_pred, pose_gt, K, category)``: see :func:`pose_errors`; category (B,) long. Per-sample errors
     are kept (``cat``-reduced list states) because medians need them.
 
-    ``compute()`` → overall (over all samples, () tensors): ``rotation_mean_deg``, ``rotation_median_deg``,
-    ``translation_mean_pct``, ``translation_median_pct``; per category ((C,) tensors, NaN where empty):
-    the same names with ``_per_category`` appended; and ``count`` (C,).
+    ``compute()`` → () tensors: ``rotation_category_mean_deg`` / ``translation_category_mean_pct``, the mean of
+    the per-category means over categories with samples (the paper's Table 3 "Mean"); ``rotation_sample_mean_deg``
+    / ``translation_sample_mean_pct``, the mean over all samples; ``rotation_median_deg`` /
+    ``translation_median_pct``, the median over all samples. (C,) tensors, NaN where empty:
+    ``rotation_mean_deg_per_category``, ``rotation_median_deg_per_category`` and the translation twins; and
+    ``count`` (C,). (Before the two means were labelled, ``rotation_mean_deg`` / ``translation_mean_pct`` held
+    the sample mean; those names are gone so that no file reads one mean as the other.)
     """
 
     is_differentiable = False
@@ -295,9 +306,11 @@ class PoseError(Metric):
             unit = "deg" if name == "rotation" else "pct"
             nan = torch.tensor(float("nan"), dtype=torch.float64, device=err.device)
             sums = torch.zeros(C, dtype=torch.float64, device=err.device).index_add_(0, category, err)
-            out[f"{name}_mean_{unit}"] = (err.mean() if err.numel() else nan).to(dtype)
+            per_category = sums / count
+            out[f"{name}_category_mean_{unit}"] = _masked_mean(per_category, count).to(dtype)
+            out[f"{name}_sample_mean_{unit}"] = (err.mean() if err.numel() else nan).to(dtype)
             out[f"{name}_median_{unit}"] = _row_medians(err, torch.zeros_like(category), 1)[0].to(dtype)
-            out[f"{name}_mean_{unit}_per_category"] = (sums / count).to(dtype)
+            out[f"{name}_mean_{unit}_per_category"] = per_category.to(dtype)
             out[f"{name}_median_{unit}_per_category"] = _row_medians(err, category, C).to(dtype)
         out["count"] = count
         return out

@@ -191,7 +191,7 @@ class ReconstructionModule(L.LightningModule):
             out[f"{prefix}iou_after"] = float(self.iou_refined.compute()["mean"].reshape(-1)[t])
         pose = self.pose_error.compute()
         out[f"{prefix}rotation_median_deg"] = float(pose["rotation_median_deg"])
-        out[f"{prefix}translation_mean_pct"] = float(pose["translation_mean_pct"])
+        out[f"{prefix}translation_category_mean_pct"] = float(pose["translation_category_mean_pct"])
         out[f"{prefix}silhouette_iou"] = float(self.silhouette_iou.compute()["mean"])
         return out
 
@@ -200,6 +200,9 @@ class ReconstructionModule(L.LightningModule):
         1-element tensors as 0-d, so per-category entries are reshaped to (C,) / (C, T): one category is a
         common setup (one model per class)."""
         C = len(self.categories)
+
+        def _round(value: Tensor) -> float | None:  # "mean"/"sample_mean": None (JSON null) when nothing counted
+            return None if torch.isnan(value) else round(float(value), 4)
 
         def per_cat(values: Tensor) -> dict[str, float | None]:
             return {c: (None if torch.isnan(v) else round(float(v), 4))
@@ -210,14 +213,16 @@ class ReconstructionModule(L.LightningModule):
             if not metric.update_count:
                 continue
             r = metric.compute()
-            per_category, mean = r["per_category"].reshape(C, -1), r["mean"].reshape(-1)
-            result[name] = {f"{t:.1f}": {"per_category": per_cat(per_category[:, i]),
-                                         "mean": round(float(mean[i]), 4)}
+            per_category, mean, sample_mean = (r["per_category"].reshape(C, -1), r["mean"].reshape(-1),
+                                               r["sample_mean"].reshape(-1))
+            result[name] = {f"{t:.1f}": {"per_category": per_cat(per_category[:, i]), "mean": _round(mean[i]),
+                                         "sample_mean": _round(sample_mean[i])}
                             for i, t in enumerate(self.thresholds)}
         sil = self.silhouette_iou.compute()
-        result["silhouette_iou"] = {"per_category": per_cat(sil["per_category"]), "mean": round(float(sil["mean"]), 4)}
+        result["silhouette_iou"] = {"per_category": per_cat(sil["per_category"]), "mean": _round(sil["mean"]),
+                                    "sample_mean": _round(sil["sample_mean"])}
         pose = self.pose_error.compute()
-        result["pose"] = {k: (per_cat(v) if k.endswith("_per_category") or k == "count" else round(float(v), 4))
+        result["pose"] = {k: (per_cat(v) if k.endswith("_per_category") or k == "count" else _round(v))
                           for k, v in pose.items()}
         return result
 

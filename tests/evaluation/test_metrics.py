@@ -22,10 +22,11 @@ from psvh.evaluation import PoseError, SilhouetteIoU, VoxelIoU, per_sample_iou, 
 from psvh.geometry import euler_to_matrix, intrinsics_matrix
 
 NAN = float("nan")
-VOXEL_KEYS = {"per_category", "count", "mean", "thresholds"}
-SILHOUETTE_KEYS = {"per_category", "count", "mean", "threshold"}
+VOXEL_KEYS = {"per_category", "count", "mean", "sample_mean", "thresholds"}
+SILHOUETTE_KEYS = {"per_category", "count", "mean", "sample_mean", "threshold"}
 POSE_KEYS = {
-    "rotation_mean_deg", "rotation_median_deg", "translation_mean_pct", "translation_median_pct",
+    "rotation_category_mean_deg", "rotation_sample_mean_deg", "rotation_median_deg",
+    "translation_category_mean_pct", "translation_sample_mean_pct", "translation_median_pct",
     "rotation_mean_deg_per_category", "rotation_median_deg_per_category",
     "translation_mean_pct_per_category", "translation_median_pct_per_category", "count",
 }
@@ -131,7 +132,8 @@ def test_voxel_iou_mean_is_over_categories_not_samples():
     assert out["per_category"].shape == (3, 2)
     torch.testing.assert_close(out["per_category"][:2], torch.tensor([[0.5, 0.5], [0.25, 0.25]]))
     assert torch.isnan(out["per_category"][2]).all()           # absent category: NaN ...
-    torch.testing.assert_close(out["mean"], torch.tensor([0.375, 0.375]))  # ... not in the mean (samples: 0.4375)
+    torch.testing.assert_close(out["mean"], torch.tensor([0.375, 0.375]))  # ... not in the mean
+    torch.testing.assert_close(out["sample_mean"], torch.tensor([0.4375, 0.4375]))  # (1 + 0.5 + 0 + 0.25) / 4
     torch.testing.assert_close(out["count"], torch.tensor([3, 1, 0]))
     torch.testing.assert_close(out["thresholds"], torch.tensor([0.4, 0.5]))
 
@@ -146,6 +148,7 @@ def test_voxel_iou_matches_naive_reference():
     expected = naive_category_means(per_sample, category.numpy(), 3)
     torch.testing.assert_close(out["per_category"], torch.from_numpy(expected).float())
     torch.testing.assert_close(out["mean"], torch.from_numpy(expected.mean(0)).float())
+    torch.testing.assert_close(out["sample_mean"], torch.from_numpy(per_sample.mean(0)).float())
 
 
 def test_voxel_iou_accumulates_across_updates():
@@ -172,6 +175,7 @@ def test_silhouette_iou_per_category_and_layout():
     assert set(out) == SILHOUETTE_KEYS
     torch.testing.assert_close(out["per_category"], torch.tensor([0.75, NAN, 1 / 3]), equal_nan=True)
     torch.testing.assert_close(out["mean"], torch.tensor((0.75 + 1 / 3) / 2))
+    torch.testing.assert_close(out["sample_mean"], torch.tensor((1 + 0.5 + 1 / 3) / 3))
     torch.testing.assert_close(out["count"], torch.tensor([2, 0, 1]))
     assert out["mean"].shape == () and float(out["threshold"]) == 0.5
 
@@ -230,11 +234,13 @@ def test_translation_error_percent_hand_case():
     out = metric.compute()
     assert set(out) == POSE_KEYS
     torch.testing.assert_close(metric.per_sample()[1], torch.tensor([100.0, 5.0, 30.0], dtype=torch.float64))
-    torch.testing.assert_close(out["translation_mean_pct"], torch.tensor(45.0))
+    torch.testing.assert_close(out["translation_sample_mean_pct"], torch.tensor(45.0))        # 135 / 3
+    torch.testing.assert_close(out["translation_category_mean_pct"], torch.tensor(58.75))     # (100 + 17.5) / 2
     torch.testing.assert_close(out["translation_median_pct"], torch.tensor(30.0))
     torch.testing.assert_close(out["translation_mean_pct_per_category"], torch.tensor([100.0, 17.5]))
     torch.testing.assert_close(out["translation_median_pct_per_category"], torch.tensor([100.0, 17.5]))
-    torch.testing.assert_close(out["rotation_mean_deg"], torch.tensor(0.0))
+    torch.testing.assert_close(out["rotation_sample_mean_deg"], torch.tensor(0.0))
+    torch.testing.assert_close(out["rotation_category_mean_deg"], torch.tensor(0.0))
     torch.testing.assert_close(out["count"], torch.tensor([1, 2]))
 
 
@@ -252,6 +258,9 @@ def test_median_even_count_averages_middle_values():
                                equal_nan=True)
     torch.testing.assert_close(out["rotation_mean_deg_per_category"], torch.tensor([80 / 3, NAN, 20.0]),
                                equal_nan=True)
+    # unbalanced (3 + 0 + 1 samples): the empty category is left out of the category mean
+    torch.testing.assert_close(out["rotation_category_mean_deg"], torch.tensor((80 / 3 + 20) / 2))  # 23.33
+    torch.testing.assert_close(out["rotation_sample_mean_deg"], torch.tensor(25.0))                 # 100 / 4
 
 
 def test_pose_error_matches_naive_reference():
@@ -272,7 +281,9 @@ def test_pose_error_matches_naive_reference():
     assert torch.equal(c, category)
     for name, values in (("rotation", rot), ("translation", trans)):
         unit = "deg" if name == "rotation" else "pct"
-        np.testing.assert_allclose(out[f"{name}_mean_{unit}"], values.mean(), rtol=1e-5)
+        np.testing.assert_allclose(out[f"{name}_sample_mean_{unit}"], values.mean(), rtol=1e-5)
+        np.testing.assert_allclose(out[f"{name}_category_mean_{unit}"],
+                                   np.mean([values[cat == i].mean() for i in range(3)]), rtol=1e-5)
         np.testing.assert_allclose(out[f"{name}_median_{unit}"], np.median(values), rtol=1e-5)
         np.testing.assert_allclose(out[f"{name}_mean_{unit}_per_category"],
                                    [values[cat == i].mean() for i in range(3)], rtol=1e-5)
@@ -373,3 +384,24 @@ if __name__ == "__main__":
     method = "fork" if "fork" in torch.multiprocessing.get_all_start_methods() else "spawn"
     torch.multiprocessing.start_processes(_ddp_worker, args=(int(sys.argv[1]),), nprocs=2, join=True,
                                           start_method=method)
+
+
+def test_voxel_iou_two_means_unbalanced_hand_case():
+    """Category 0: three samples of IoU 1; category 1: one sample of IoU 0. The paper's mean weighs the two
+    categories equally, (1 + 0) / 2 = 0.5; the per-sample mean weighs the images, 3 / 4 = 0.75."""
+    probs, target = _voxels_with_iou([8, 8, 8, 0])
+    metric = VoxelIoU(num_categories=2, thresholds=(0.4,))
+    metric.update(probs, target, torch.tensor([0, 0, 0, 1]))
+    out = metric.compute()
+    torch.testing.assert_close(out["mean"].reshape(-1), torch.tensor([0.5]))
+    torch.testing.assert_close(out["sample_mean"].reshape(-1), torch.tensor([0.75]))
+
+
+def test_two_means_coincide_with_one_category_and_are_nan_before_any_sample():
+    probs, target = _voxels_with_iou([8, 4])
+    metric = VoxelIoU(num_categories=1, thresholds=(0.4,))
+    assert torch.isnan(metric.compute()["sample_mean"]).all()
+    metric.update(probs, target, torch.tensor([0, 0]))
+    out = metric.compute()
+    torch.testing.assert_close(out["mean"], out["sample_mean"])
+    torch.testing.assert_close(out["sample_mean"].reshape(-1), torch.tensor([0.75]))
