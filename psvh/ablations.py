@@ -189,7 +189,8 @@ def tables(sweep_dir: Path) -> str:
               "Translation error (%)": _pose_row(pose, "translation", "pct", where),
               "Silhouette IoU": _block_row(sil, where)}
     out.append(write_table(sweep_dir, "table3", "Table 3: pose and silhouette (full model)", columns, table3,
-                           PAPER_TABLE3, digits=3, note="Paper reports means per category; the median row has no paper value."))
+                           PAPER_TABLE3, digits=3,
+                           note="Paper reports means per category; the median row has no paper value."))
     images = sweep_dir / "table2_images" / "metrics.json"
     if images.is_file():
         crop = json.loads(images.read_text())
