@@ -72,6 +72,13 @@ class AtomicCheckpointIO(TorchCheckpointIO):
 
 
 # ------------------------------------------------------------------------------------------- keys
+# What the train loader feeds beyond cfg.data, so a change there never reuses old checkpoints. 2: augmentation
+# varies per epoch (EpochShuffleSampler), train and test background photos are disjoint pools.
+TRAINING_DATA_VERSION = 2
+# Layout of the evaluation results cached beside checkpoints. 2: both means (mean, sample_mean) everywhere.
+RESULTS_LAYOUT = 2
+
+
 def _digest(obj) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:10]
 
@@ -83,8 +90,10 @@ def _data_identity(cfg: DictConfig) -> dict:
         data.pop(k, None)
     if data.get("splits") == "protocol":  # the default, as before the option existed: keys stay valid
         data.pop("splits")
-    if data.get("synsets") is None:  # no extra categories (the default): keys stay valid
-        data.pop("synsets", None)
+    for k in ("synsets", "split_file"):  # unset (the default): left out
+        if data.get(k) is None:
+            data.pop(k, None)
+    data["training_data_version"] = TRAINING_DATA_VERSION
     data["root"] = str(Path(data["root"]).resolve())
     return data
 
@@ -113,41 +122,27 @@ def _world_size(cfg: DictConfig) -> int | str:
     return f"{devices}x{nodes}"
 
 
-def stage_key(cfg: DictConfig, stage: str, legacy: bool = False) -> str:
-    """Hash of everything that determines ``stage``'s weights, including its upstream stage's key and the
-    Trainer's precision (bf16 and float32 runs never share a checkpoint). ``legacy=True``: the key as it was
-    before the precision entered it (see :func:`legacy_final_checkpoint`)."""
+def stage_key(cfg: DictConfig, stage: str) -> str:
+    """Hash of everything that determines ``stage``'s weights: data (including what the train loader feeds,
+    :data:`TRAINING_DATA_VERSION`), nets, hull, schedule, seed, the Trainer's precision (bf16 and float32 runs
+    never share a checkpoint), the world size when it is not 1, and the upstream stage's key."""
     model = OmegaConf.to_container(cfg.model, resolve=True)
-    parts = {"stage": stage, "seed": cfg.seed,
+    parts = {"stage": stage, "seed": cfg.seed, "precision": str(cfg.trainer.precision),
              "training": OmegaConf.to_container(cfg.training[stage], resolve=True)}
-    if not legacy:
-        parts["precision"] = str(cfg.trainer.precision)
     world_size = _world_size(cfg)
-    if world_size != 1:  # single-process keys (and the checkpoints stored under them) stay as they were
+    if world_size != 1:
         parts["world_size"] = world_size
     if stage == "coarse":
         parts.update(data=_data_identity(cfg), nets={k: model[k] for k in ("vnet", "snet", "pnet")})
     else:
         upstream = CHAIN[CHAIN.index(stage) - 1]
-        parts.update(upstream=stage_key(cfg, upstream, legacy), rnet=model["rnet"],
+        parts.update(upstream=stage_key(cfg, upstream), rnet=model["rnet"],
                      hull=OmegaConf.to_container(cfg.hull, resolve=True))
     return _digest(parts)
 
 
-def stage_dir(cfg: DictConfig, stage: str, legacy: bool = False) -> Path:
-    return Path(cfg.paths.stages_dir).resolve() / f"{stage}-{stage_key(cfg, stage, legacy)}"
-
-
-def legacy_final_checkpoint(cfg: DictConfig, stage: str) -> Path | None:
-    """A finished checkpoint stored under the key without the precision (written before the precision
-    entered the keys), reused only where its own config says it was trained in this run's precision: CPU
-    checkpoints of earlier versions stay valid, and a bf16 one is never taken for a float32 run."""
-    folder = stage_dir(cfg, stage, legacy=True)
-    final, config = folder / "final.ckpt", folder / "config.yaml"
-    if not (final.is_file() and config.is_file()):
-        return None
-    trained = OmegaConf.select(OmegaConf.load(config), "trainer.precision")
-    return final if str(trained) == str(cfg.trainer.precision) else None
+def stage_dir(cfg: DictConfig, stage: str) -> Path:
+    return Path(cfg.paths.stages_dir).resolve() / f"{stage}-{stage_key(cfg, stage)}"
 
 
 # ------------------------------------------------------------------------------------------- building
@@ -215,10 +210,6 @@ def build_trainer(cfg: DictConfig, stage: str, root: Path, max_steps: int | None
 def run_stage(cfg: DictConfig, stage: str, datamodule, upstream: Path | None) -> Path:
     """Train ``stage`` unless its final checkpoint exists; resume from ``last.ckpt`` if interrupted."""
     folder = stage_dir(cfg, stage)
-    legacy = None if (folder / "final.ckpt").is_file() else legacy_final_checkpoint(cfg, stage)
-    if legacy is not None:  # decided from files alone, so every rank decides the same
-        log.info("%s: reusing %s (same config and precision, stored under its pre-precision key)", stage, legacy)
-        return legacy
     with stage_lock(folder):
         return _run_stage_locked(cfg, stage, datamodule, upstream, folder)
 
@@ -266,7 +257,7 @@ def evaluate(cfg: DictConfig, stage: str, checkpoint: Path, datamodule, quiet: b
 def coarse_reference(cfg: DictConfig, checkpoint: Path, datamodule) -> dict:
     """Stage-1 V on the test split ("Before refine"), cached beside the coarse checkpoint per protocol."""
     protocol = datamodule.protocol()
-    cache = checkpoint.parent / f"test-{_digest(protocol)}.json"
+    cache = checkpoint.parent / f"test-{_digest({'protocol': protocol, 'layout': RESULTS_LAYOUT})}.json"
     if cache.is_file():
         return json.loads(cache.read_text())
     results = evaluate(cfg, "coarse", checkpoint, datamodule, quiet=True)
@@ -354,6 +345,7 @@ def cached_evaluation(cfg: DictConfig, stage: str, checkpoint: Path, datamodule,
     """Test metrics of a checkpoint, cached beside it per (protocol, test hull): a rerun sweep skips
     finished jobs. Writes per_sample.csv into ``out_dir``."""
     key = _digest({"protocol": datamodule.protocol(), "test_hull": cfg.ablation.test_hull, "stage": stage,
+                   "layout": RESULTS_LAYOUT,
                    "hull": OmegaConf.to_container(cfg.hull, resolve=True)})
     cache, rows = checkpoint.parent / f"eval-{key}.json", checkpoint.parent / f"eval-{key}.csv"
     if cache.is_file() and rows.is_file() and cache.stat().st_mtime >= checkpoint.stat().st_mtime:

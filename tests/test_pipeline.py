@@ -167,6 +167,7 @@ def test_ablations_share_upstream_stages(chain, caplog):
     ("trainer.devices=1", set()),
     ("data.splits=all", {"coarse", "refine", "finetune"}),
     ("data.cache_dir=null", set()),  # where decoded renderings are cached changes nothing learned
+    ("data.split_file=/elsewhere/ShapeNet.json", {"coarse", "refine", "finetune"}),
 ])
 def test_stage_keys_follow_what_determines_the_weights(chain, override, changed):
     cfg = chain.compose("+stage=finetune", override)
@@ -259,18 +260,11 @@ def test_precision_enters_every_stage_key(chain):
     assert all(stage_key(cfg, s) != stage_key(chain.cfg, s) == stage_key(same, s) for s in CHAIN)
 
 
-@pytest.mark.parametrize("precision, reused", [("32-true", True), ("bf16-mixed", False)])
-def test_checkpoints_under_pre_precision_keys_are_reused_in_their_own_precision(chain, tmp_path, precision,
-                                                                                  reused):
-    """Checkpoints written before the precision entered the keys stay valid where their stored config says
-    they were trained in this run's precision, and only there."""
-    from psvh.pipeline import legacy_final_checkpoint, stage_dir
+def test_training_data_version_enters_every_stage_key(chain, monkeypatch):
+    """What the train loader feeds beyond cfg.data (per-epoch augmentation, held-out test photos) is versioned:
+    checkpoints trained by an older loader are never reused."""
+    import psvh.pipeline
 
-    cfg = chain.compose("+stage=finetune", f"paths.stages_dir={tmp_path}", f"trainer.precision={precision}")
-    old = stage_dir(cfg, "coarse", legacy=True)
-    assert old != stage_dir(cfg, "coarse")
-    old.mkdir(parents=True)
-    (old / "final.ckpt").write_bytes(b"weights")
-    (old / "config.yaml").write_text("trainer:\n  precision: 32-true\n")
-    assert legacy_final_checkpoint(cfg, "coarse") == (old / "final.ckpt" if reused else None)
-    assert legacy_final_checkpoint(cfg, "refine") is None
+    before = {s: stage_key(chain.cfg, s) for s in CHAIN}
+    monkeypatch.setattr(psvh.pipeline, "TRAINING_DATA_VERSION", psvh.pipeline.TRAINING_DATA_VERSION + 1)
+    assert all(stage_key(chain.cfg, s) != before[s] for s in CHAIN)
