@@ -47,7 +47,7 @@ from torch import Tensor
 from torchmetrics import Metric
 
 from psvh.evaluation.metrics import (DEFAULT_VOXEL_THRESHOLDS, _check_category, _check_probability_values,
-                                     _check_spatial, _masked_mean)
+                                     _check_spatial, _masked_mean, check_categories_and_thresholds)
 
 FSCORE_DISTANCE = 0.01          # 1 % of the grid's side
 FSCORE_NUM_POINTS = 8192        # as the field's code (what3d / Pix2Vox++-style evaluations)
@@ -162,11 +162,7 @@ class VoxelFScore(Metric):
                  num_points: int = FSCORE_NUM_POINTS, distance: float = FSCORE_DISTANCE, seed: int = FSCORE_SEED,
                  validate_args: bool = True, **kwargs) -> None:
         super().__init__(**kwargs)
-        if num_categories < 1:
-            raise ValueError(f"num_categories must be ≥ 1, got {num_categories}")
-        thresholds = tuple(float(t) for t in thresholds)
-        if not thresholds or not all(0.0 <= t <= 1.0 for t in thresholds):
-            raise ValueError(f"thresholds must be a non-empty sequence in [0, 1], got {thresholds}")
+        thresholds = check_categories_and_thresholds(num_categories, thresholds)
         if num_points < 1:
             raise ValueError(f"num_points must be ≥ 1, got {num_points}")
         if not distance > 0:

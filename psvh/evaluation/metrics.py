@@ -109,6 +109,16 @@ def _check_probability_values(probs: Tensor, target: Tensor) -> None:
         raise ValueError("target must be binary ({0, 1})")
 
 
+def check_categories_and_thresholds(num_categories: int, thresholds: Sequence[float]) -> tuple[float, ...]:
+    """num_categories ≥ 1 and a non-empty sequence of thresholds in [0, 1] → the thresholds as floats."""
+    if num_categories < 1:
+        raise ValueError(f"num_categories must be ≥ 1, got {num_categories}")
+    thresholds = tuple(float(t) for t in thresholds)
+    if not thresholds or not all(0.0 <= t <= 1.0 for t in thresholds):
+        raise ValueError(f"thresholds must be a non-empty sequence in [0, 1], got {thresholds}")
+    return thresholds
+
+
 def _masked_mean(per_category: Tensor, count: Tensor) -> Tensor:
     """Mean over the categories with count > 0 along dim 0; NaN where none has samples."""
     has = (count > 0).reshape((-1,) + (1,) * (per_category.ndim - 1))
@@ -149,11 +159,7 @@ class _CategoryMeanIoU(Metric):
     def __init__(self, num_categories: int, thresholds: Sequence[float], spatial_dims: int,
                  validate_args: bool = True, **kwargs) -> None:
         super().__init__(**kwargs)
-        if num_categories < 1:
-            raise ValueError(f"num_categories must be ≥ 1, got {num_categories}")
-        thresholds = tuple(float(t) for t in thresholds)
-        if not thresholds or not all(0.0 <= t <= 1.0 for t in thresholds):
-            raise ValueError(f"thresholds must be a non-empty sequence in [0, 1], got {thresholds}")
+        thresholds = check_categories_and_thresholds(num_categories, thresholds)
         self.num_categories = num_categories
         self.thresholds = thresholds
         self.spatial_dims = spatial_dims
