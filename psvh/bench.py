@@ -85,8 +85,6 @@ def compose_config(*overrides: str, output_root: str | Path | None = None):
     """
     from hydra import compose, initialize_config_dir
 
-    import psvh.run  # noqa: F401  registers the psvh_cpu_precision resolver
-
     root = Path(output_root) if output_root is not None else Path(tempfile.gettempdir()) / "psvh-compose"
     paths = [f"paths.output_root={root}", f"paths.output_dir={root / 'run'}"]
     with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):

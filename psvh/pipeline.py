@@ -23,6 +23,7 @@ from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
+from psvh.coordination import is_leader as is_rank_zero  # the one process that writes files
 from psvh.coordination import stage_lock
 from psvh.io import atomic_write_text as _atomic_write_text
 
@@ -31,12 +32,6 @@ CHAIN = ("coarse", "refine", "finetune")
 ALL_NETS = ("vnet", "snet", "pnet", "rnet")
 TRAINED_NETS = {"coarse": ("vnet", "snet", "pnet")}  # nets a stage's checkpoint holds trained weights for
 
-
-def is_rank_zero() -> bool:
-    """Global rank 0 (or no distributed run): the only process that writes files."""
-    from lightning.pytorch.utilities.rank_zero import rank_zero_only
-
-    return getattr(rank_zero_only, "rank", 0) == 0
 
 
 def atomic_write_text(path, text: str) -> None:

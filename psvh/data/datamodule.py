@@ -236,8 +236,8 @@ class R2N2DataModule(L.LightningDataModule):
             use_bg = self.background_prob if train else float(self.test_background == "images")
             self.datasets[name] = R2N2Views(
                 index, self.image_size, crop_shift=self.crop_shift if train else 0, background_prob=use_bg,
-                backgrounds=backgrounds["train" if train else "heldout"], seed=self.seed + (0 if train else 1000 + SPLITS.index(name)),
-                deterministic=not train)
+                backgrounds=backgrounds["train" if train else "heldout"],
+                seed=self.seed + (0 if train else 1000 + SPLITS.index(name)), deterministic=not train)
         if self.problems and self.on_bad_file == "error":
             self.datasets = {}
             raise BadDataError(self.problems)

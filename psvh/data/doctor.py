@@ -26,8 +26,7 @@ import torch
 from tqdm import tqdm
 
 from psvh.data.r2n2 import (ALPHA_THRESHOLD, IMAGE_SIZE, ModelRecord, Problem, R2N2Error, read_metadata, read_rgba,
-                            read_voxels, rgba_to_image_and_silhouette, scan_tree)
-from psvh.data.r2n2 import load_model_views  # noqa: F401  (moved to the reader; kept importable from here)
+                            read_voxels, scan_tree)
 from psvh.geometry import r2n2_intrinsics, r2n2_pose
 from psvh.hull import visual_hull
 from psvh.io import atomic_write_text
