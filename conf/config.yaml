@@ -15,6 +15,10 @@ defaults:
 
 seed: 0                 # seeds data generation, augmentation and initialisation
 evaluate: true          # evaluate the last stage on the test split and write metrics.json
+# Evaluate on other data than the chain was trained on: fields merged over `data` for evaluation only (stage
+# keys hash `data`, so the trained chain is found and reused), e.g. +test_data.root=/R2N2
+# '+test_data.categories=[chair]' +test_data.test_split=all. A test root is read, never generated into.
+test_data: {}
 
 hydra:
   run:

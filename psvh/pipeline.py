@@ -288,6 +288,33 @@ def wait_for_dataset(datamodule, timeout_s: float = 3600.0) -> None:
         time.sleep(2.0)
 
 
+def prepared_datamodule(data_cfg: DictConfig):
+    """The data module of ``data_cfg``, generated (rank 0; the other ranks wait) and set up."""
+    datamodule = instantiate(data_cfg)
+    if is_rank_zero():
+        datamodule.prepare_data()
+    else:  # ranks started together (torchrun, srun): wait for rank 0 to finish generating the data
+        wait_for_dataset(datamodule)
+    datamodule.setup()
+    return datamodule
+
+
+def evaluation_datamodule(cfg: DictConfig, datamodule):
+    """The data evaluated on: ``datamodule`` itself, or ``cfg.test_data``'s fields merged over ``cfg.data``
+    (stage keys hash ``data`` only, so the chain trained on ``data`` is found and reused). Test data with its
+    own ``root`` is read, never generated into, unless ``test_data.generate`` says otherwise."""
+    overrides = cfg.get("test_data") or {}
+    if not overrides:
+        return datamodule
+    merged = OmegaConf.merge(OmegaConf.to_container(cfg.data, resolve=True), overrides)
+    if "root" in overrides and "generate" not in overrides:
+        merged.generate = None
+    if merged.root is None:
+        raise ConfigError("test_data sets no root: add +test_data.root=/path/to/R2N2")
+    log.info("evaluating on %s (test_data), trained on %s", merged.root, cfg.data.root)
+    return prepared_datamodule(merged)
+
+
 def run_pipeline(cfg: DictConfig) -> dict:
     """``+stage=X``: train the missing stages of X's chain, then evaluate the last one → metrics.json."""
     started = time.perf_counter()
@@ -298,12 +325,7 @@ def run_pipeline(cfg: DictConfig) -> dict:
     if cfg.data.root is None:
         raise ConfigError("data.root is not set: add data.root=/path/to/R2N2 (the folder holding "
                           "ShapeNetRendering/ and ShapeNetVox32/), or use data=synthetic")
-    datamodule = instantiate(cfg.data)
-    if is_rank_zero():
-        datamodule.prepare_data()
-    else:  # ranks started together (torchrun, srun): wait for rank 0 to finish generating the data
-        wait_for_dataset(datamodule)
-    datamodule.setup()
+    datamodule = prepared_datamodule(cfg.data)
     chain = stage_chain(cfg)
     checkpoints: dict[str, Path] = {}
     upstream = None
@@ -325,10 +347,11 @@ def run_pipeline(cfg: DictConfig) -> dict:
                      "model": cfg.model.preset, "seed": cfg.seed,
                      "checkpoints": {k: str(v) for k, v in checkpoints.items()}}
     if cfg.evaluate:
-        metrics["test"] = cached_evaluation(cfg, last_stage, checkpoints[last_stage], datamodule, out_dir)
+        test_datamodule = evaluation_datamodule(cfg, datamodule)
+        metrics["test"] = cached_evaluation(cfg, last_stage, checkpoints[last_stage], test_datamodule, out_dir)
         if "coarse" in checkpoints:
-            metrics["before_refine"] = coarse_reference(cfg, checkpoints["coarse"], datamodule)
-        metrics["protocol"] = datamodule.protocol()
+            metrics["before_refine"] = coarse_reference(cfg, checkpoints["coarse"], test_datamodule)
+        metrics["protocol"] = test_datamodule.protocol()
     # metrics.json holds only what the model measured (identical across identical runs); timing goes beside it
     atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, indent=2))
     atomic_write_text(out_dir / "timing.json", json.dumps({"wall_time_s": round(time.perf_counter() - started, 1)}))

@@ -132,6 +132,21 @@ def test_second_run_reuses_every_stage(chain, caplog):
     assert (chain.root / "runs" / "run2" / "metrics.json").is_file()
 
 
+def test_test_data_evaluates_the_trained_chain_on_other_data(chain, caplog):
+    # +test_data: the chain trained on `data` is reused (its keys hash `data` only) and evaluated on the merge
+    caplog.set_level(logging.INFO, logger="psvh")
+    root = chain.cfg.data.root
+    cfg = chain.compose("+stage=finetune", f"+test_data.root={root}", "+test_data.categories=[chair]",
+                        "+test_data.test_split=all", run="test_data")
+    assert {s: stage_key(cfg, s) for s in CHAIN} == {s: stage_key(chain.cfg, s) for s in CHAIN}
+    metrics = run_pipeline(cfg)
+    assert _chain_files(chain) == chain.snapshot and "training into" not in caplog.text
+    assert metrics["protocol"]["categories"] == ["chair"]
+    assert metrics["protocol"]["test_images"] == 3 * 2  # test_split=all: the 3 chair models × 2 views
+    assert set(metrics["test"]["iou_after"]["0.4"]["per_category"]) == {"chair"}
+    assert set(metrics["before_refine"]["iou"]["0.4"]["per_category"]) == {"chair"}
+
+
 def test_ablations_share_upstream_stages(chain, caplog):
     full = chain.cfg
     no_finetune, no_hull, gt_hull, no_prob = (chain.compose("+stage=finetune", f"ablation={a}")
