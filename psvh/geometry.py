@@ -40,6 +40,7 @@ import contextlib
 import functools
 import math
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -171,20 +172,46 @@ def rt_to_pose(R: Tensor, t: Tensor, K: Tensor) -> Tensor:
     return torch.cat([matrix_to_euler(R), torch.stack([tu, tv, tz], dim=-1)], dim=-1)
 
 
+def camera_direction(azimuth_deg: Tensor | np.ndarray | float,
+                     elevation_deg: Tensor | np.ndarray | float) -> Tensor | np.ndarray:
+    """Unit world direction (..., 3) from the origin towards an R2N2 camera: (cos el cos az, sin el, cos el sin az).
+
+    Angles in degrees, (...). Tensors give a tensor; numpy arrays or floats give a float64 numpy array (the
+    renderer's lights use it without a round trip through torch).
+    """
+    xp = torch if isinstance(azimuth_deg, Tensor) else np
+    az, el = xp.deg2rad(azimuth_deg), xp.deg2rad(elevation_deg)
+    return xp.stack([xp.cos(el) * xp.cos(az), xp.sin(el), xp.cos(el) * xp.sin(az)], -1)
+
+
 @full_precision
 def look_at_rotation(azimuth_deg: Tensor, elevation_deg: Tensor) -> tuple[Tensor, Tensor]:
     """R2N2 camera: world→camera rotation R (..., 3, 3) and unit camera direction C/|C| (..., 3).
 
-    The camera sits at direction (cos el cos az, sin el, cos el sin az), looks at the origin, up = +y.
+    The camera sits at :func:`camera_direction`, looks at the origin, up = +y.
     """
-    az, el = torch.deg2rad(azimuth_deg), torch.deg2rad(elevation_deg)
-    direction = torch.stack([torch.cos(el) * torch.cos(az), torch.sin(el), torch.cos(el) * torch.sin(az)], -1)
+    direction = camera_direction(azimuth_deg, elevation_deg)
     forward = -direction
     up = torch.zeros_like(forward)
     up[..., 1] = 1.0
     right = torch.nn.functional.normalize(torch.linalg.cross(forward, up), dim=-1)
     down = torch.linalg.cross(forward, right)
     return torch.stack([right, down, forward], dim=-2), direction
+
+
+@full_precision
+def r2n2_camera(azimuth_deg: Tensor, elevation_deg: Tensor, distance_ratio: Tensor
+                ) -> tuple[Tensor, Tensor, Tensor]:
+    """R2N2 camera in the **world** frame (SPEC §6) for metadata angles in degrees and distance ratios, all (...).
+
+    Returns R (..., 3, 3) world→camera (:func:`look_at_rotation`), t (..., 3) with ``X = R p + t``, and the
+    camera centre C (..., 3) ``= 1.75·distance_ratio·(cos el cos az, sin el, cos el sin az) = −Rᵀt``.
+    Project world points with :func:`project_points` and :func:`r2n2_intrinsics`; a pixel's ray leaves C along
+    ``Rᵀ K⁻¹ (u, v, 1)``.
+    """
+    R, direction = look_at_rotation(azimuth_deg, elevation_deg)
+    C = direction * (R2N2_DISTANCE_SCALE * distance_ratio)[..., None]
+    return R, -(R @ C[..., None])[..., 0], C
 
 
 @full_precision
@@ -197,11 +224,10 @@ def r2n2_pose(azimuth_deg: Tensor, elevation_deg: Tensor, distance_ratio: Tensor
     on every axis (``Voxels.center_offset``, ≈ 0). K: (B, 3, 3) intrinsics of the image the pose refers to.
     Returns (B, 6) with t_Z = 1.75·distance_ratio/s for a centred grid.
     """
-    R, direction = look_at_rotation(azimuth_deg, elevation_deg)
+    R, _, C = r2n2_camera(azimuth_deg, elevation_deg, distance_ratio)
     in_plane = torch.as_tensor(in_plane_deg, dtype=R.dtype)
     if torch.any(in_plane != 0):
         R = _axis_rotation("z", torch.deg2rad(in_plane).expand(R.shape[:-2])) @ R
-    C = direction * (R2N2_DISTANCE_SCALE * distance_ratio)[..., None]
     c = torch.as_tensor(grid_center, dtype=R.dtype).expand(distance_ratio.shape)[..., None].expand(C.shape)
     t = (R @ (c - C)[..., None])[..., 0] / grid_scale[..., None]
     return rt_to_pose(R, t, K)

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
-from psvh.geometry import (camera_to_pixel, crop_intrinsics, euler_to_matrix, intrinsics_matrix,
-                           look_at_rotation, matrix_to_euler, pose_to_rt, project_points, r2n2_intrinsics,
-                           r2n2_pose, resize_intrinsics, rotation_geodesic_deg, rt_to_pose, unit_grid_centers,
-                           world_to_camera, wrap_turns)
+from psvh.geometry import (camera_direction, camera_to_pixel, crop_intrinsics, euler_to_matrix, intrinsics_matrix,
+                           look_at_rotation, matrix_to_euler, pose_to_rt, project_points, r2n2_camera,
+                           r2n2_intrinsics, r2n2_pose, resize_intrinsics, rotation_geodesic_deg, rt_to_pose,
+                           unit_grid_centers, world_to_camera, wrap_turns)
 
 D64 = torch.float64
 
@@ -229,6 +230,30 @@ def test_look_at_rotation_is_proper_and_looks_at_origin():
     up_cam = R[..., :, 1]
     assert (up_cam[:, 1] < 0).all()
     torch.testing.assert_close(up_cam[:, 0], torch.zeros(40, dtype=D64))
+
+
+def test_camera_direction_numpy_matches_torch():
+    g = torch.Generator().manual_seed(5)
+    az = torch.rand(30, generator=g, dtype=D64) * 360
+    el = torch.rand(30, generator=g, dtype=D64) * 120 - 60
+    d_np = camera_direction(az.numpy(), el.numpy())
+    assert isinstance(d_np, np.ndarray) and d_np.shape == (30, 3) and d_np.dtype == np.float64
+    np.testing.assert_allclose(d_np, look_at_rotation(az, el)[1].numpy(), atol=1e-15, rtol=0)
+    np.testing.assert_allclose(camera_direction(90.0, 30.0), [0.0, 0.5, math.sqrt(3) / 2], atol=1e-15)
+
+
+def test_r2n2_camera_centre_and_translation():
+    az = torch.tensor([0.0, 90.0, 217.0], dtype=D64)
+    el = torch.tensor([0.0, 30.0, 26.5], dtype=D64)
+    ratio = torch.tensor([1.0, 0.8, 0.7], dtype=D64)
+    R, t, C = r2n2_camera(az, el, ratio)
+    torch.testing.assert_close(R, look_at_rotation(az, el)[0], rtol=0, atol=0)
+    torch.testing.assert_close(C[:2], torch.tensor([[1.75, 0.0, 0.0], [0.0, 0.7, 0.7 * math.sqrt(3)]], dtype=D64))
+    torch.testing.assert_close(C.norm(dim=-1), 1.75 * ratio)
+    torch.testing.assert_close(-(R.transpose(-1, -2) @ t[..., None])[..., 0], C)      # C = −Rᵀ t
+    # the origin lands on the optical axis at depth 1.75·ratio; C maps to the camera origin
+    torch.testing.assert_close(t, torch.stack([torch.zeros(3, dtype=D64), torch.zeros(3, dtype=D64), 1.75 * ratio], -1))
+    torch.testing.assert_close(world_to_camera(C[:, None], R, t)[:, 0], torch.zeros(3, 3, dtype=D64))
 
 
 def test_r2n2_pose_angle_mapping_and_translation():

@@ -1,11 +1,10 @@
 """Ray-cast renderer for R2N2-style views: 137×137 RGBA, transparent background, Lambertian shading.
 
-Camera (SPEC §6; conventions written once in :mod:`psvh.geometry`): for a metadata line
-``azimuth elevation 0 distance_ratio 25`` (degrees) the camera centre is
-``C = d·(cos el·cos az, sin el, cos el·sin az)`` with ``d = 1.75·distance_ratio``, looking at the origin with
-world up +y. Camera axes (OpenCV): forward ``z = -C/|C|``, right ``x = normalize(z × up)``, down ``y = z × x``.
-Pinhole with ``f = 35/32·W`` px and principal point ``(W/2, W/2)``; pixel (row r, col c) is centred at
-``(u, v) = (c + 0.5, r + 0.5)``.
+Camera: the R2N2 camera of :mod:`psvh.geometry` (SPEC §6), the one definition the hull, poses and previews
+use. For a metadata line ``azimuth elevation 0 distance_ratio 25`` (degrees) :func:`psvh.geometry.r2n2_camera`
+gives the world→camera rotation R, translation t and centre C, :func:`psvh.geometry.r2n2_intrinsics` the pinhole
+K (``f = 35/32·W`` px, principal point ``(W/2, W/2)``); pixel (row r, col c) is centred at
+``(u, v) = (c + 0.5, r + 0.5)``. Each view's camera is built once in float64 torch and used here as numpy.
 
 Rays are cast with trimesh's embree backend, all pixels of all requested views in one call. Pixels whose
 3×3 neighbourhood mixes hits and misses are re-cast with ``supersample²`` rays for an
@@ -17,50 +16,58 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+import torch
 import trimesh
 
-R2N2_DISTANCE_SCALE = 1.75
-R2N2_FOCAL_PER_WIDTH = 35.0 / 32.0
-WORLD_UP = np.array([0.0, 1.0, 0.0])
+from psvh import geometry
+
+WORLD_UP = np.array([0.0, 1.0, 0.0])   # world +y (psvh.geometry's frames); lights come from above
+
+
+def _cameras(views: Sequence[Sequence[float]], image_size: int) -> tuple[np.ndarray, ...]:
+    """geometry's R2N2 cameras of views (azimuth, elevation, distance_ratio) as float64 numpy:
+    R (V, 3, 3), t (V, 3), C (V, 3) and K (3, 3)."""
+    a = torch.as_tensor(np.asarray(views, np.float64).reshape(-1, 3))
+    R, t, C = geometry.r2n2_camera(a[:, 0], a[:, 1], a[:, 2])
+    K = geometry.r2n2_intrinsics(int(image_size), dtype=torch.float64)
+    return R.numpy(), t.numpy(), C.numpy(), K.numpy()
 
 
 def camera_center(azimuth: float, elevation: float, distance_ratio: float) -> np.ndarray:
     """World position (3,) of an R2N2 camera; angles in degrees."""
-    az, el = np.deg2rad(azimuth), np.deg2rad(elevation)
-    d = R2N2_DISTANCE_SCALE * distance_ratio
-    return d * np.array([np.cos(el) * np.cos(az), np.sin(el), np.cos(el) * np.sin(az)])
+    return _cameras([(azimuth, elevation, distance_ratio)], 1)[2][0]
 
 
 def world_to_camera_rotation(azimuth: float, elevation: float) -> np.ndarray:
     """(3, 3) rotation R whose rows are the camera x (right), y (down), z (forward) axes in world coordinates,
     so that a world point p maps to the camera frame by ``R @ (p - C)``."""
-    c = camera_center(azimuth, elevation, 1.0)
-    z = -c / np.linalg.norm(c)
-    x = np.cross(z, WORLD_UP)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    return np.stack([x, y, z])
+    return _cameras([(azimuth, elevation, 1.0)], 1)[0][0]
 
 
 def focal_length(image_size: int = 137) -> float:
     """R2N2 focal length in pixels for a square image of side ``image_size``."""
-    return R2N2_FOCAL_PER_WIDTH * image_size
+    return float(geometry.r2n2_intrinsics(int(image_size), dtype=torch.float64)[0, 0])
+
+
+def _project(points: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """World points (N, 3) → pixels (V, N, 2) as (u, v) under V cameras R (V, 3, 3), t (V, 3) and K (3, 3),
+    by :func:`psvh.geometry.project_points`."""
+    R, t = torch.from_numpy(R), torch.from_numpy(t)
+    K = torch.from_numpy(K).expand(len(R), 3, 3)
+    return geometry.project_points(torch.as_tensor(points, dtype=torch.float64), R, t, K)[0].numpy()
 
 
 def project_points(points: np.ndarray, azimuth: float, elevation: float, distance_ratio: float,
                    image_size: int = 137) -> np.ndarray:
     """Project world points (N, 3) to continuous pixel coordinates (N, 2) as (u, v) = (column, row)."""
-    R = world_to_camera_rotation(azimuth, elevation)
-    X = (np.asarray(points, float) - camera_center(azimuth, elevation, distance_ratio)) @ R.T
-    f, c = focal_length(image_size), image_size / 2.0
-    return np.stack([f * X[:, 0] / X[:, 2] + c, f * X[:, 1] / X[:, 2] + c], axis=1)
+    R, t, _, K = _cameras([(azimuth, elevation, distance_ratio)], image_size)
+    return _project(np.asarray(points, np.float64).reshape(-1, 3), R, t, K)[0]
 
 
-def _pixel_rays(R: np.ndarray, uv: np.ndarray, image_size: int) -> np.ndarray:
-    """World ray directions (N, 3), not normalised, through continuous pixel positions uv (N, 2);
-    R is one world-to-camera rotation (3, 3) or one per ray (N, 3, 3)."""
-    f, c = focal_length(image_size), image_size / 2.0
-    d_cam = np.stack([(uv[:, 0] - c) / f, (uv[:, 1] - c) / f, np.ones(len(uv))], axis=1)
+def _pixel_rays(R: np.ndarray, K: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """World ray directions (N, 3), not normalised, through continuous pixel positions uv (N, 2):
+    ``Rᵀ K⁻¹ (u, v, 1)`` for K (3, 3) and one world-to-camera rotation R (3, 3) or one per ray (N, 3, 3)."""
+    d_cam = np.stack([(uv[:, 0] - K[0, 2]) / K[0, 0], (uv[:, 1] - K[1, 2]) / K[1, 1], np.ones(len(uv))], axis=1)
     if R.ndim == 2:
         return d_cam @ R   # = (R.T @ d_cam.T).T
     return np.einsum("ni,nij->nj", d_cam, R)
@@ -90,8 +97,7 @@ def _as_mesh(parts_or_mesh, colors) -> tuple[trimesh.Trimesh, np.ndarray]:
 
 def random_light(rng: np.random.Generator, azimuth: float, elevation: float) -> dict:
     """A directional light roughly from the camera side and above, plus ambient level."""
-    c = camera_center(azimuth, elevation, 1.0)
-    d = c / np.linalg.norm(c) + WORLD_UP * rng.uniform(0.3, 1.2) + rng.normal(0, 0.5, 3)
+    d = geometry.camera_direction(azimuth, elevation) + WORLD_UP * rng.uniform(0.3, 1.2) + rng.normal(0, 0.5, 3)
     return {"direction": d / np.linalg.norm(d), "ambient": float(rng.uniform(0.25, 0.4)),
             "diffuse": float(rng.uniform(0.6, 0.8))}
 
@@ -121,14 +127,12 @@ def render_views(parts_or_mesh, colors, views: Sequence[tuple[float, float, floa
     light_dif = np.array([float(li["diffuse"]) for li in lights])
     intersector = mesh.ray  # embree when available; cached on the mesh
 
-    rots = np.array([world_to_camera_rotation(az, el) for az, el, _ in views])   # (V, 3, 3)
-    centers = [camera_center(az, el, dr) for az, el, dr in views]
+    rots, trans, centers, K = _cameras(views, S)   # (V, 3, 3), (V, 3), (V, 3), (3, 3)
 
     # pass 1: one ray per pixel centre, only inside each view's projected bounding rectangle
-    verts = np.asarray(mesh.vertices, float)
+    uv_verts = _project(np.asarray(mesh.vertices, np.float64), rots, trans, K)   # (V, N, 2)
     pix_v, pix_r, pix_c = [], [], []
-    for v, (az, el, dr) in enumerate(views):
-        uvp = project_points(verts, az, el, dr, S)
+    for v, uvp in enumerate(uv_verts):
         c0, r0 = np.clip(np.floor(uvp.min(0)).astype(int) - 1, 0, S)
         c1, r1 = np.clip(np.ceil(uvp.max(0)).astype(int) + 1, 0, S)
         rr, cc = np.meshgrid(np.arange(r0, r1), np.arange(c0, c1), indexing="ij")
@@ -136,8 +140,8 @@ def render_views(parts_or_mesh, colors, views: Sequence[tuple[float, float, floa
         pix_r.append(rr.ravel())
         pix_c.append(cc.ravel())
     pix_v, pix_r, pix_c = np.concatenate(pix_v), np.concatenate(pix_r), np.concatenate(pix_c)
-    dirs = _pixel_rays(rots[pix_v], np.stack([pix_c + 0.5, pix_r + 0.5], axis=1), S)
-    origins = np.asarray(centers)[pix_v]
+    dirs = _pixel_rays(rots[pix_v], K, np.stack([pix_c + 0.5, pix_r + 0.5], axis=1))
+    origins = centers[pix_v]
     tri = np.full((V, S, S), -1, np.int64)
     tri[pix_v, pix_r, pix_c] = intersector.intersects_first(origins, dirs)
 
@@ -175,8 +179,8 @@ def render_views(parts_or_mesh, colors, views: Sequence[tuple[float, float, floa
             sub = np.stack([ou.ravel(), ov.ravel()], axis=1)                       # (k², 2)
             suv = (np.stack([ci, ri], axis=1)[:, None, :] + sub[None]).reshape(-1, 2)
             sview = np.repeat(vi, k * k)
-            sdirs = _pixel_rays(rots[sview], suv, S)
-            sorig = np.asarray(centers)[sview]
+            sdirs = _pixel_rays(rots[sview], K, suv)
+            sorig = centers[sview]
             stri = intersector.intersects_first(sorig, sdirs)
             srgb, shit = shade(stri, sdirs, sview)
             srgb = srgb.reshape(-1, k * k, 3)
@@ -195,8 +199,7 @@ def render_views(parts_or_mesh, colors, views: Sequence[tuple[float, float, floa
 
 
 def _default_dir(azimuth: float, elevation: float) -> np.ndarray:
-    c = camera_center(azimuth, elevation, 1.0)
-    d = c / np.linalg.norm(c) + 0.8 * WORLD_UP
+    d = geometry.camera_direction(azimuth, elevation) + 0.8 * WORLD_UP
     return d / np.linalg.norm(d)
 
 

@@ -1,11 +1,15 @@
-"""Renderer: R2N2 camera on hand-computed cases, sphere disc radius, alpha, determinism, input checks."""
+"""Renderer: R2N2 camera on hand-computed cases and equal to psvh.geometry's, rays inverting the projection,
+sphere disc radius, cube silhouette, alpha, determinism, input checks."""
 
 import numpy as np
 import pytest
+import torch
 import trimesh
+from scipy.spatial import ConvexHull
 
-from psvh.data.render import (camera_center, focal_length, project_points, render_view, render_views,
-                              world_to_camera_rotation)
+from psvh import geometry
+from psvh.data.render import (_cameras, _pixel_rays, camera_center, focal_length, project_points, render_view,
+                              render_views, world_to_camera_rotation)
 
 W = 137
 
@@ -29,6 +33,57 @@ def test_projection_hand_computed():
     np.testing.assert_allclose(uv[0], [W / 2, W / 2])
     np.testing.assert_allclose(uv[1], [W / 2, W / 2 - f * 0.1 / d])   # up in the world = up in the image
     np.testing.assert_allclose(uv[2], [W / 2 + f * 0.1 / d, W / 2])   # -z is to the right at azimuth 0
+
+
+CUBE = np.array([[x, y, z] for x in (-0.25, 0.25) for y in (-0.25, 0.25) for z in (-0.25, 0.25)])
+
+
+def _random_views(n: int, seed: int) -> np.ndarray:
+    """(n, 3) metadata rows (azimuth, elevation, distance_ratio) over and beyond R2N2's ranges."""
+    rng = np.random.default_rng(seed)
+    return np.stack([rng.uniform(0, 360, n), rng.uniform(-60, 60, n), rng.uniform(0.5, 1.2, n)], axis=1)
+
+
+def test_renderer_camera_is_geometry_camera():
+    """The renderer projects with psvh.geometry's camera: look_at_rotation, C = 1.75·ratio·direction,
+    t = −R C, r2n2_intrinsics and project_points give the same pixels (float64) for the cube's corners."""
+    views = _random_views(200, 0)
+    az, el, dr = (torch.as_tensor(views[:, i]) for i in range(3))
+    R, direction = geometry.look_at_rotation(az, el)
+    C = geometry.R2N2_DISTANCE_SCALE * dr[:, None] * direction
+    K = geometry.r2n2_intrinsics(W, dtype=torch.float64).expand(len(views), 3, 3)
+    uv_geometry, _ = geometry.project_points(torch.as_tensor(CUBE).expand(len(views), 8, 3), R,
+                                             -(R @ C[..., None])[..., 0], K)
+    uv_render = np.stack([project_points(CUBE, *v) for v in views])
+    np.testing.assert_allclose(uv_render, uv_geometry.numpy(), atol=1e-6, rtol=0)
+    for v, Rv, Cv in zip(views, R.numpy(), C.numpy()):
+        np.testing.assert_allclose(world_to_camera_rotation(*v[:2]), Rv, atol=1e-12, rtol=0)
+        np.testing.assert_allclose(camera_center(*v), Cv, atol=1e-12, rtol=0)
+    assert focal_length(W) == K[0, 0, 0].item() == geometry.R2N2_FOCAL_PER_WIDTH * W
+
+
+def test_pixel_rays_invert_the_projection():
+    """A point on the ray cast through pixel (u, v) from the camera centre projects back onto (u, v)."""
+    views = _random_views(20, 1)
+    R, _, C, K = _cameras(views, W)
+    uv = np.random.default_rng(2).uniform(0, W, (len(views), 2))
+    rays = _pixel_rays(R, K, uv)
+    for v, (view, ray) in enumerate(zip(views, rays)):
+        points = C[v] + np.array([[0.3], [1.0], [2.5]]) * ray
+        np.testing.assert_allclose(project_points(points, *view), np.broadcast_to(uv[v], (3, 2)), atol=1e-9)
+
+
+@pytest.mark.parametrize("az,el,dr", [(0, 0, 0.8), (123, 28, 0.66), (300, -40, 1.1)])
+def test_cube_silhouette_is_hull_of_projected_corners(az, el, dr):
+    """End to end through the ray caster: the alpha mask of a cube covers the convex hull of its corners
+    projected with geometry's camera (area to 1 %, bounding box to under a pixel)."""
+    img = render_view(trimesh.creation.box(extents=[0.5, 0.5, 0.5]), None, az, el, dr, supersample=4)
+    alpha = img[..., 3] / 255.0
+    uv = project_points(CUBE, az, el, dr)
+    assert alpha.sum() == pytest.approx(ConvexHull(uv).volume, rel=0.01)   # a 2D hull's volume is its area
+    rows, cols = np.nonzero(alpha > 0)
+    lo, hi = np.array([cols.min(), rows.min()]), np.array([cols.max(), rows.max()]) + 1
+    assert (np.abs(lo - uv.min(0)) < 1).all() and (np.abs(hi - uv.max(0)) < 1).all(), (lo, hi, uv.min(0), uv.max(0))
 
 
 @pytest.mark.parametrize("az,el,dr", [(0, 0, 0.8), (37, 27, 0.7), (251, 29, 0.93)])
