@@ -1,4 +1,5 @@
 # The PSVH layer (psvh/hull/visual_hull.py).
+defaults: [/schema@_here_: hull, _self_]   # fields and types: psvh.config.HullConfig
 _target_: psvh.hull.VisualHull
 resolution: 32
 sampling: bilinear       # bilinear | nearest (nearest = the authors' demo code)

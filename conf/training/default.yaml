@@ -1,5 +1,15 @@
 # Stage schedules for the embedded benchmark on a laptop CPU (the paper's: training=paper).
 # Each stage: Trainer length/validation settings, and `module` = the LightningModule with its optimiser.
+defaults:
+  # each stage's entry below is typed (psvh.config.StageTrainingConfig)
+  - /schema@coarse: stage_training
+  - /schema@refine: stage_training
+  - /schema@finetune: stage_training
+  # the stages scheduled here, from conf/stage/ (what each follows and trains), as the top-level `stages`
+  - /stage@_global_.stages.coarse: coarse
+  - /stage@_global_.stages.refine: refine
+  - /stage@_global_.stages.finetune: finetune
+  - _self_
 batch_size: 32                   # images per optimiser step, all ranks together (data.batch_size follows it)
 checkpoint_every_n_steps: 100    # resumable: an interrupted stage loses at most this many steps
 coarse:
