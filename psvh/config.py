@@ -192,7 +192,8 @@ def lineage(cfg: DictConfig, stage: str) -> list[str]:
     line = [stage]
     while (upstream := upstream_of(cfg, line[-1])) is not None:
         if upstream in line:
-            raise ConfigError(f"stages follow each other in a loop: {' → '.join([*reversed(line), upstream])}")
+            loop = " follows ".join([*line[line.index(upstream):], upstream])
+            raise ConfigError(f"stages follow each other in a loop: {loop}; fix their `follows`")
         line.append(upstream)
     return line[::-1]
 
