@@ -32,9 +32,9 @@ from pathlib import Path
 
 import torch
 from hydra.utils import instantiate
-from omegaconf import OmegaConf
 from torch.utils.flop_counter import FlopCounterMode
 
+from psvh.compose import compose_config
 from psvh.io import atomic_write_text
 from psvh.precision import cpu_precision
 
@@ -77,20 +77,6 @@ def matmul_gflops(device: torch.device, dtype: torch.dtype, n: int = 4096) -> fl
     return 2 * n**3 / _timeit(lambda: a @ b, device, repeat=10 if device.type == "cpu" else 30) / 1e9
 
 
-def compose_config(*overrides: str, output_root: str | Path | None = None):
-    """The real psvh config (conf/) composed outside a Hydra app, as ``python -m psvh.run`` would compose it.
-
-    ``paths.output_dir`` interpolates ``${hydra:runtime.output_dir}``, so it is set here (under
-    ``output_root``, a temporary folder when None).
-    """
-    from hydra import compose, initialize_config_dir
-
-    root = Path(output_root) if output_root is not None else Path(tempfile.gettempdir()) / "psvh-compose"
-    paths = [f"paths.output_root={root}", f"paths.output_dir={root / 'run'}"]
-    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
-        return compose("config", overrides=[*paths, *overrides])
-
-
 def training_cudnn_benchmark(device: torch.device, *overrides: str) -> tuple[bool, str]:
     """The ``torch.backends.cudnn.benchmark`` value a training run on ``device`` uses, and where it comes from.
 
@@ -109,15 +95,16 @@ def training_cudnn_benchmark(device: torch.device, *overrides: str) -> tuple[boo
 
 
 def build_model(preset: str, device: torch.device, channels_last: bool = True):
-    """The full network of a preset (untrained; speed does not depend on weights)."""
-    from psvh.stages import ReconstructionModule
+    """The full model of a preset (:func:`psvh.model.build_model`, untrained: speed does not depend on weights)."""
+    from psvh.model import build_model as build
 
-    root = OmegaConf.merge({"ablation": OmegaConf.load(REPO / "conf/ablation/full.yaml")},
-                           {"model": OmegaConf.load(REPO / f"conf/model/{preset}.yaml")},
-                           {"hull": OmegaConf.load(REPO / "conf/hull/default.yaml")})
-    nets = {k: instantiate(root.model[k]) for k in ("vnet", "snet", "pnet", "rnet")}
-    module = ReconstructionModule(**nets, hull=instantiate(root.hull), categories=["a"], channels_last=channels_last)
-    return module.to(device).eval()
+    cfg = compose_config(f"model={preset}")
+    return build(cfg.model, cfg.hull, channels_last=channels_last).to(device).eval()
+
+
+def full_forward(model, batch: dict) -> dict[str, torch.Tensor]:
+    """The model on a :func:`fake_batch` with the predicted hull (the finetune and test path)."""
+    return model(batch["image"], batch["K"], batch["category"], hull="predicted")
 
 
 def fake_batch(device: torch.device, batch: int = BATCH) -> dict[str, torch.Tensor]:
@@ -139,30 +126,29 @@ def bench_forward(preset: str, device: torch.device, dtype, limit: float, repeat
     weight freezing (constant-folded, pre-packed oneDNN weights, conv + activation fusion); its compile time
     is reported, not timed. ``fraction_of_matmul`` is the best of the modes.
     """
-    module = build_model(preset, device)
+    model = build_model(preset, device)
     batch = fake_batch(device)
 
-    def timed(fn) -> float:
+    def timed(net) -> float:
         def forward():
             with torch.inference_mode(), _autocast(device, dtype):
-                fn(batch, "predicted")
+                full_forward(net, batch)
         return _timeit(forward, device, repeat)
 
     with FlopCounterMode(display=False) as counter, torch.inference_mode():
-        module.predict_all(batch, "predicted")
+        full_forward(model, batch)
     gflops = counter.get_total_flops() / BATCH / 1e9
-    modes = {"eager_nchw": timed(build_model(preset, device, channels_last=False).predict_all),
-             "eager": timed(module.predict_all)}
+    modes = {"eager_nchw": timed(build_model(preset, device, channels_last=False)), "eager": timed(model)}
     result: dict = {"gflops_per_image": round(gflops, 3)}
     if compile:
         import torch._inductor.config as inductor_config
 
-        compiled = torch.compile(module.predict_all)
+        compiled = torch.compile(model)
         try:
             with inductor_config.patch(freezing=True):
                 start = time.perf_counter()
                 with torch.inference_mode(), _autocast(device, dtype):
-                    compiled(batch, "predicted")
+                    full_forward(compiled, batch)
                 result["compile_s"] = round(time.perf_counter() - start, 1)
                 modes["compiled"] = timed(compiled)
         except Exception as exc:  # no C++ compiler, unsupported op, ...: report it and keep the eager figure
@@ -181,13 +167,13 @@ def bench_hull_share(device: torch.device, dtype, repeat: int) -> dict:
     """PSVH forward+backward time ÷ a whole finetune forward+backward step (cpu preset, batch 24)."""
     from psvh.stages.losses import occupancy_bce
 
-    module = build_model("cpu", device).train()
+    model = build_model("cpu", device).train()
     batch = fake_batch(device)
 
     def step():
-        module.zero_grad(set_to_none=True)
+        model.zero_grad(set_to_none=True)
         with _autocast(device, dtype):
-            out = module.predict_all(batch, "predicted")
+            out = full_forward(model, batch)
             loss = occupancy_bce(out["refined_logits"], batch["voxels"]) + occupancy_bce(
                 out["silhouette_logits"], batch["silhouette"])
         loss.backward()
@@ -196,7 +182,7 @@ def bench_hull_share(device: torch.device, dtype, repeat: int) -> dict:
     pose = batch["pose"].clone().requires_grad_(True)
 
     def hull_only():
-        module.hull(silhouette, pose, batch["K"]).sum().backward()
+        model.hull(silhouette, pose, batch["K"]).sum().backward()
 
     step_s = _timeit(step, device, repeat)
     hull_s = _timeit(hull_only, device, repeat * 2)

@@ -26,22 +26,16 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from psvh.coordination import is_leader as is_rank_zero  # the one process that writes files
 from psvh.coordination import stage_lock
 from psvh.io import atomic_write_text as _atomic_write_text
+from psvh.config import ConfigError, is_trained, seed_offset, stage_chain, upstream_of
+from psvh.model import CheckpointError, build_model, load_trained_nets, nets_trained_by, read_checkpoint
 
 log = logging.getLogger("psvh")
-CHAIN = ("coarse", "refine", "finetune")
-ALL_NETS = ("vnet", "snet", "pnet", "rnet")
-TRAINED_NETS = {"coarse": ("vnet", "snet", "pnet")}  # nets a stage's checkpoint holds trained weights for
-
 
 
 def atomic_write_text(path, text: str) -> None:
     """Atomic write on global rank 0 only: DDP ranks run the same pipeline but never write."""
     if is_rank_zero():
         _atomic_write_text(path, text)
-
-
-class ConfigError(RuntimeError):
-    """A configuration problem with a one-sentence explanation and fix (printed without a stack trace)."""
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):
@@ -93,17 +87,6 @@ def _data_identity(cfg: DictConfig) -> dict:
     return data
 
 
-def stage_chain(cfg: DictConfig) -> list[str]:
-    """Stages that produce the model for ``+stage=<name>`` under this ablation."""
-    name = cfg.stage.name
-    chain = list(CHAIN) if name == "eval" else list(CHAIN[: CHAIN.index(name) + 1])
-    if not cfg.ablation.finetune and "finetune" in chain:
-        if name == "finetune":
-            log.info("ablation %s has no end-to-end stage: the chain ends with refine", cfg.ablation.name)
-        chain.remove("finetune")
-    return chain
-
-
 def _world_size(cfg: DictConfig) -> int | str:
     """Processes that train together (devices × nodes): each takes ``data.batch_size`` per step, so the
     world size changes the weights. Devices chosen at run time (``"auto"``, ``-1``) stay as written."""
@@ -130,7 +113,7 @@ def stage_key(cfg: DictConfig, stage: str) -> str:
     if stage == "coarse":
         parts.update(data=_data_identity(cfg), nets={k: model[k] for k in ("vnet", "snet", "pnet")})
     else:
-        upstream = CHAIN[CHAIN.index(stage) - 1]
+        upstream = upstream_of(cfg, stage)
         parts.update(upstream=stage_key(cfg, upstream), rnet=model["rnet"],
                      hull=OmegaConf.to_container(cfg.hull, resolve=True))
     return _digest(parts)
@@ -141,29 +124,28 @@ def stage_dir(cfg: DictConfig, stage: str) -> Path:
 
 
 # ------------------------------------------------------------------------------------------- building
-def build_module(cfg: DictConfig, stage: str, categories: list[str]) -> L.LightningModule:
-    """A stage's LightningModule with freshly initialised nets (seeded), from ``cfg``."""
-    L.seed_everything(cfg.seed + CHAIN.index(stage) if stage in CHAIN else cfg.seed, workers=True, verbose=False)
-    nets = {name: instantiate(cfg.model[name]) for name in ("vnet", "snet", "pnet", "rnet")}
-    common = dict(nets, hull=instantiate(cfg.hull), categories=categories, test_hull=cfg.ablation.test_hull)
+def build_module(cfg: DictConfig, stage: str, categories: list[str], refine: bool = True) -> L.LightningModule:
+    """A stage's LightningModule around a freshly initialised (seeded) :func:`psvh.model.build_model`;
+    ``stage="eval"``: the evaluation module (``refine``: evaluate V⁺, else V, S and the pose only)."""
+    L.seed_everything(cfg.seed + seed_offset(cfg, stage), workers=True, verbose=False)
+    common = dict(model=build_model(cfg.model, cfg.hull), categories=categories, test_hull=cfg.ablation.test_hull,
+                  run_config=OmegaConf.to_container(cfg, resolve=True),
+                  stage_key=stage_key(cfg, stage) if is_trained(cfg, stage) else None)
     if stage == "eval":
         from psvh.stages import ReconstructionModule
 
-        module = ReconstructionModule(**common)
-    else:
-        module = instantiate(cfg.training[stage].module, **common)
-    module.run_config = OmegaConf.to_container(cfg, resolve=True)
-    module.stage_key = stage_key(cfg, stage) if stage in CHAIN else None
-    return module
+        return ReconstructionModule(**common, refine=refine)
+    # partial: the model and the stored config are passed as they are (instantiate would recurse into them)
+    return instantiate(cfg.training[stage].module, _partial_=True)(**common)
 
 
 def load_weights(module: L.LightningModule, path: Path, cfg: DictConfig) -> None:
-    """Load a psvh checkpoint's nets into ``module``; a checkpoint of another preset or R-Net input fails with
-    a sentence naming both."""
+    """Load a psvh checkpoint's trained nets into ``module.model``; a checkpoint of another preset or R-Net
+    input fails with a sentence naming both."""
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:
-        raise ConfigError(f"{path}: cannot read checkpoint ({exc}); delete it to retrain that stage") from exc
+        ckpt = read_checkpoint(path)
+    except CheckpointError as exc:
+        raise ConfigError(str(exc)) from exc
     saved = ckpt.get("psvh", {}).get("config", {})
     want_preset, want_inputs = cfg.model.preset, int(cfg.ablation.rnet_inputs)
     have_preset = saved.get("model", {}).get("preset")
@@ -177,13 +159,11 @@ def load_weights(module: L.LightningModule, path: Path, cfg: DictConfig) -> None
                           f"{saved['ablation']['name']}), but ablation={cfg.ablation.name} needs {want_inputs}; "
                           f"add ablation={saved['ablation']['name']}")
     # a coarse checkpoint's R-Net is untrained (and may have another input width): take only what it trained
-    trained = TRAINED_NETS.get(ckpt.get("psvh", {}).get("stage"), ALL_NETS)
-    state = {k: v for k, v in ckpt["state_dict"].items() if k.split(".")[0] in trained}
-    missing, unexpected = module.load_state_dict(state, strict=False)
-    missing = [k for k in missing if k.split(".")[0] in trained]
-    if missing or unexpected:
-        raise ConfigError(f"{path} does not fit this model (missing {missing[:3]}, unexpected {unexpected[:3]}); "
-                          "it was trained with another model config")
+    trained = nets_trained_by(cfg, ckpt.get("psvh", {}).get("stage"))
+    try:
+        load_trained_nets(module.model, ckpt["state_dict"], trained, where=path)
+    except CheckpointError as exc:
+        raise ConfigError(str(exc)) from exc
 
 
 def build_trainer(cfg: DictConfig, stage: str, root: Path, max_steps: int | None = None,
@@ -239,9 +219,8 @@ def _run_stage_locked(cfg: DictConfig, stage: str, datamodule, upstream: Path | 
 
 def evaluate(cfg: DictConfig, stage: str, checkpoint: Path, datamodule, quiet: bool = False) -> dict:
     """Test-split metrics of ``checkpoint`` evaluated as ``stage`` (R-Net used unless it is the coarse one)."""
-    module = build_module(cfg, "eval", datamodule.category_names)
+    module = build_module(cfg, "eval", datamodule.category_names, refine=stage != "coarse")
     load_weights(module, checkpoint, cfg)
-    module.uses_refiner = stage != "coarse"
     trainer = build_trainer(cfg, "eval", Path(cfg.paths.output_dir), quiet=quiet)
     trainer.test(module, datamodule=datamodule, verbose=False)
     if module.results is None:
@@ -379,24 +358,3 @@ def cached_evaluation(cfg: DictConfig, stage: str, checkpoint: Path, datamodule,
     atomic_write_text(out_dir / "per_sample.csv", rows.read_text())
     atomic_write_text(cache, json.dumps(results, indent=2))
     return results
-
-
-def module_from_checkpoint(path: str | Path, map_location: str = "cpu"):
-    """Rebuild the trained model of any psvh checkpoint from the config stored inside it (no Hydra run
-    needed): a :class:`psvh.stages.ReconstructionModule` in eval mode, plus the stored config."""
-    from psvh.stages import ReconstructionModule
-
-    path = Path(path)
-    try:
-        ckpt = torch.load(path, map_location=map_location, weights_only=False)
-        cfg = OmegaConf.create(ckpt["psvh"]["config"])
-    except (OSError, KeyError, TypeError, RuntimeError) as exc:
-        raise ConfigError(f"{path}: not a psvh checkpoint ({exc}); pass a final.ckpt written by psvh.run") from exc
-    nets = {name: instantiate(cfg.model[name]) for name in ("vnet", "snet", "pnet", "rnet")}
-    module = ReconstructionModule(**nets, hull=instantiate(cfg.hull), categories=list(cfg.data.categories),
-                                  test_hull=cfg.ablation.test_hull)
-    trained = TRAINED_NETS.get(ckpt["psvh"].get("stage"), ALL_NETS)
-    state = {k: v for k, v in ckpt["state_dict"].items() if k.split(".")[0] in trained}
-    module.load_state_dict(state, strict=False)
-    module.uses_refiner = ckpt["psvh"].get("stage") != "coarse"
-    return module.eval(), cfg

@@ -274,12 +274,13 @@ def write_outputs(out_dir: Path, name: str, prep: Prepared, probs: np.ndarray, s
 
 
 # ------------------------------------------------------------------------------------------------ driver
-def predict_images(paths: list[str | os.PathLike], module, out_dir: str | os.PathLike, *,
+def predict_images(paths: list[str | os.PathLike], model, out_dir: str | os.PathLike, *,
+                   hull: str = "predicted", refine: bool = True,
                    bbox: tuple[int, int, int, int] | None = None, focal: float | None = None,
                    batch_size: int = 16, threshold: float = 0.4, category: int | None = None,
                    device: str | torch.device = "cpu", progress: bool | None = None) -> dict:
-    """Reconstruct every image in ``paths`` with ``module`` (a :class:`psvh.stages.ReconstructionModule`)
-    into ``out_dir``. Returns ``{"written": {name: {"source", "faces", "voxels"}}, "failed": {path: reason},
+    """Reconstruct every image in ``paths`` with ``model`` (a :class:`psvh.model.PSVHModel`; ``hull``:
+    ``predicted`` or ``none``, as the model was trained; ``refine``: V⁺, else V) into ``out_dir``. Returns ``{"written": {name: {"source", "faces", "voxels"}}, "failed": {path: reason},
     "rrd": path, or None without rerun-sdk}``; an unreadable image is reported in ``failed`` and the others
     are still done."""
     if batch_size < 1:
@@ -287,9 +288,10 @@ def predict_images(paths: list[str | os.PathLike], module, out_dir: str | os.Pat
     paths = [Path(p) for p in paths]
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    module = module.to(device).eval()
-    # A GT-hull model has no GT at prediction time: its hull comes from S-Net + P-Net, as in finetune.
-    hull_source = "predicted" if module.test_hull == "gt" else module.test_hull
+    if hull not in ("predicted", "none"):
+        raise ValueError(f"hull={hull!r}: photos have no GT silhouette or pose; use 'predicted' (or 'none' for an "
+                         "R-Net that reads V only)")
+    model = model.to(device).eval()
     names = safe_names(paths)
     result: dict = {"written": {}, "failed": {}, "rrd": str(out_dir / "predictions.rrd")}
     try:
@@ -320,7 +322,7 @@ def predict_images(paths: list[str | os.PathLike], module, out_dir: str | os.Pat
             if category is not None:
                 batch["category"] = torch.full((len(chunk),), int(category), dtype=torch.long, device=device)
             with torch.inference_mode():
-                out = module.predict_all(batch, hull_source, refine=module.uses_refiner)
+                out = model(batch["image"], batch["K"], batch.get("category"), hull=hull, refine=refine)
                 logits = out.get("refined_logits", out["coarse_logits"])
                 probs = torch.sigmoid(logits.float())[:, 0].cpu().numpy()
                 sil = torch.sigmoid(out["silhouette_logits"].float())[:, 0].cpu().numpy()
@@ -395,18 +397,18 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _resolve_category(module, value: str | None) -> int | None:
-    heads = int(getattr(module.pnet, "num_categories", 1))
+def _resolve_category(model, categories: list[str], value: str | None) -> int | None:
+    heads = int(getattr(model.pnet, "num_categories", 1))
     if value is None:
         if heads > 1:
             raise SystemExit(f"this model has {heads} per-category pose heads: pass --category, one of "
-                             f"{module.categories}")
+                             f"{categories}")
         return None
     if value.isdigit() and int(value) < heads:
         return int(value)
-    if value in module.categories and module.categories.index(value) < heads:
-        return module.categories.index(value)
-    raise SystemExit(f"--category {value}: expected an index < {heads} or one of {module.categories[:heads]}")
+    if value in categories and categories.index(value) < heads:
+        return categories.index(value)
+    raise SystemExit(f"--category {value}: expected an index < {heads} or one of {categories[:heads]}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -421,15 +423,21 @@ def main(argv: list[str] | None = None) -> int:
     if not Path(ckpt).is_file():
         print(f"error: --ckpt {ckpt} does not exist; give the path of a final.ckpt", file=sys.stderr)
         return 2
-    from psvh.pipeline import ConfigError, module_from_checkpoint
+    from psvh.model import CheckpointError, load_model
 
     try:
-        module, _ = module_from_checkpoint(ckpt)
-    except ConfigError as exc:
+        model, cfg, stage = load_model(ckpt)
+    except CheckpointError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    hull = cfg.ablation.test_hull
+    if hull == "gt":  # photos have no GT silhouette or pose: S-Net's and P-Net's hull, as in finetune
+        print(f"note: {ckpt} was tested with the GT hull (ablation={cfg.ablation.name}); photos have no GT, so its "
+              "hull comes from S-Net and P-Net", file=sys.stderr)
+        hull = "predicted"
+    categories = list(cfg.data.categories)
     try:
-        category = _resolve_category(module, args.category)
+        category = _resolve_category(model, categories, args.category)
     except SystemExit as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -445,7 +453,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     print(f"model: {ckpt}")
     started = time.perf_counter()
-    result = predict_images(paths, module, out_dir, bbox=args.bbox, focal=args.focal,
+    result = predict_images(paths, model, out_dir, hull=hull, refine=stage != "coarse", bbox=args.bbox, focal=args.focal,
                             batch_size=args.batch_size, threshold=args.threshold, category=category, device=device)
     for name, info in result["written"].items():
         print(f"  {name}: {info['faces']} faces, {info['voxels']} voxels ≥ {args.threshold}  ({info['source']})")

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import torch
 
-from psvh.bench import bench_forward, build_model, fake_batch, format_report, training_cudnn_benchmark
+from psvh.bench import (bench_forward, build_model, fake_batch, format_report, full_forward,
+                        training_cudnn_benchmark)
 
 
 def test_channels_last_model_gives_the_same_outputs():
@@ -17,7 +18,7 @@ def test_channels_last_model_gives_the_same_outputs():
     assert conv.weight.is_contiguous(memory_format=torch.channels_last)
     batch = fake_batch(torch.device("cpu"), batch=2)
     with torch.inference_mode():
-        out_a, out_b = a.predict_all(batch, "predicted"), b.predict_all(batch, "predicted")
+        out_a, out_b = full_forward(a, batch), full_forward(b, batch)
     for key in ("coarse_logits", "silhouette_logits", "pose", "refined_logits"):
         torch.testing.assert_close(out_a[key], out_b[key], rtol=1e-4, atol=1e-4)
 

@@ -123,10 +123,9 @@ def test_predict_writes_reconstructions_without_rerun(tmp_path, monkeypatch):
 
     monkeypatch.setitem(sys.modules, "rerun", None)  # `import rerun` raises ModuleNotFoundError
     Image.new("RGB", (96, 80), (200, 30, 30)).save(tmp_path / "red.png")
-    module = build_model("cpu", torch.device("cpu"))
-    module.uses_refiner = True
+    model = build_model("cpu", torch.device("cpu"))
     with pytest.warns(UserWarning, match="rerun-sdk is not installed"):
-        result = predict_images([tmp_path / "red.png"], module, tmp_path / "out", device="cpu")
+        result = predict_images([tmp_path / "red.png"], model, tmp_path / "out", device="cpu")
     assert result["rrd"] is None and list(result["written"]) == ["red"]
     assert (tmp_path / "out" / "red_pose.json").is_file() and not (tmp_path / "out" / "predictions.rrd").exists()
 

@@ -19,9 +19,10 @@ from omegaconf import OmegaConf
 from rerun.chunk import RrdReader
 
 from psvh import pipeline
-from psvh.pipeline import CHAIN, build_module, run_pipeline, stage_dir, stage_key
+from psvh.pipeline import build_module, run_pipeline, stage_dir, stage_key
 
 NETS = ("vnet", "snet", "pnet", "rnet")
+CHAIN = ("coarse", "refine", "finetune")
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -42,7 +43,9 @@ def _load(path: Path) -> dict:
 
 
 def _net(state: dict, net: str) -> dict[str, torch.Tensor]:
-    return {k[len(net) + 1:]: v for k, v in state.items() if k.startswith(net + ".")}
+    """One net's weights from a LightningModule state dict (the model is its ``model`` attribute)."""
+    prefix = f"model.{net}."
+    return {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
 
 
 @pytest.fixture(scope="module")

@@ -28,33 +28,30 @@ PER_IMAGE = (".obj", ".binvox", "_voxels.npy", "_silhouette.png", "_pose.json")
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory) -> Path:
     """An untrained cpu-preset finetune checkpoint whose R-Net's last bias is +4: V⁺ is non-empty."""
-    from hydra import compose, initialize_config_dir
-    from hydra.utils import instantiate
     from omegaconf import OmegaConf
 
-    import psvh.run  # noqa: F401  (registers the config's resolvers)
-    from psvh.stages import ReconstructionModule
+    from psvh.compose import compose_config
+    from psvh.model import build_model, load_model
 
     tmp = tmp_path_factory.mktemp("ckpt")
-    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base=None):
-        cfg = compose("config", overrides=["+stage=finetune", f"paths.output_dir={tmp}"])
+    cfg = compose_config("+stage=finetune", output_root=tmp)
     torch.manual_seed(0)
-    nets = {n: instantiate(cfg.model[n]) for n in ("vnet", "snet", "pnet", "rnet")}
-    module = ReconstructionModule(**nets, hull=instantiate(cfg.hull), categories=list(cfg.data.categories),
-                                  test_hull=cfg.ablation.test_hull)
+    model = build_model(cfg.model, cfg.hull)
     with torch.no_grad():
-        module.rnet.out.bias.fill_(4.0)
-    module.run_config = OmegaConf.to_container(cfg, resolve=True)
+        model.rnet.out.bias.fill_(4.0)
     path = tmp / "final.ckpt"
-    torch.save({"state_dict": module.state_dict(), "psvh": {"stage": "finetune", "config": module.run_config}}, path)
+    state = {f"model.{k}": v for k, v in model.state_dict().items()}  # as a stage's LightningModule holds it
+    torch.save({"state_dict": state,
+                "psvh": {"stage": "finetune", "config": OmegaConf.to_container(cfg, resolve=True)}}, path)
+    assert load_model(path).model.rnet.out.bias.eq(4.0).all()
     return path
 
 
 @pytest.fixture(scope="module")
-def module(checkpoint):
-    from psvh.pipeline import module_from_checkpoint
+def model(checkpoint):
+    from psvh.model import load_model
 
-    return module_from_checkpoint(checkpoint)[0]
+    return load_model(checkpoint).model
 
 
 def _save(array: np.ndarray, path: Path, mode: str | None = None, **kw) -> Path:
@@ -204,17 +201,17 @@ def test_command_writes_all_files_and_reports_the_bad_one(tmp_path, checkpoint, 
     assert not list(out.glob(".*.tmp"))
 
 
-def test_all_good_inputs_exit_zero_and_empty_grid_warns(tmp_path, module):
+def test_all_good_inputs_exit_zero_and_empty_grid_warns(tmp_path, model):
     path = _save(np.full((128, 128, 3), 255, np.uint8), tmp_path / "white.png")
     with torch.no_grad():
-        saved = module.rnet.out.bias.clone()
-        module.rnet.out.bias.fill_(-30.0)  # V⁺ ≈ 0 everywhere
+        saved = model.rnet.out.bias.clone()
+        model.rnet.out.bias.fill_(-30.0)  # V⁺ ≈ 0 everywhere
     try:
         with pytest.warns(UserWarning, match="empty mesh"):
-            result = predict_images([path], module, tmp_path / "out")
+            result = predict_images([path], model, tmp_path / "out")
     finally:
         with torch.no_grad():
-            module.rnet.out.bias.copy_(saved)
+            model.rnet.out.bias.copy_(saved)
     assert result["failed"] == {} and result["written"]["white"]["faces"] == 0
     assert (tmp_path / "out" / "white.obj").read_text().startswith("#")
 
@@ -241,14 +238,14 @@ def test_default_checkpoint_prefers_newest_finetune(tmp_path, checkpoint):
     assert predict.default_checkpoint(tmp_path) == stages / "refine-a" / "final.ckpt"
 
 
-def test_demo_inputs_and_rrd_reads_back(tmp_path, module):
+def test_demo_inputs_and_rrd_reads_back(tmp_path, model):
     if not DEMO.is_dir():
         pytest.skip(f"{DEMO} is absent: the demo inputs live beside the checkout in ../shared/data")
     from rerun.chunk import RrdReader
 
     paths = sorted(DEMO.glob("*.png"))
     assert paths
-    result = predict_images(paths, module, tmp_path, batch_size=16)
+    result = predict_images(paths, model, tmp_path, batch_size=16)
     assert result["failed"] == {} and len(result["written"]) == len(paths)
     for name, info in result["written"].items():
         assert info["faces"] > 0

@@ -2,7 +2,7 @@
 
 Usage: ``python -m psvh.nets.summary [--batch 24] [--presets paper cpu]``.
 
-The nets are built from ``conf/model/<preset>.yaml`` of this repository and run once on the ``meta``
+The model is built from ``conf/model/<preset>.yaml`` of this repository (composed as ``model=<preset>``) and run once on the ``meta``
 device under :class:`torch.utils.flop_counter.FlopCounterMode`, so nothing is computed and the table takes
 seconds. FLOPs are those of the counter (2 per multiply-add; convs, transposed convs and matmuls only),
 divided by the batch.
@@ -15,26 +15,25 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import torch
-from hydra.utils import instantiate
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
+from psvh.compose import compose_config
+from psvh.model import NETS, build_model
+
 CONF_DIR = Path(__file__).resolve().parents[2] / "conf" / "model"
-NETS = ("vnet", "snet", "pnet", "rnet")
 IMAGE_SIZE = 128
 GRID = 32
 
 
 def load_preset(name: str) -> DictConfig:
-    """The ``model`` config group entry ``conf/model/<name>.yaml``."""
+    """The composed ``model`` node of ``model=<name>`` (``conf/model/<name>.yaml``), R-Net with the full
+    model's 4 input maps (the default ablation)."""
     path = CONF_DIR / f"{name}.yaml"
     if not path.is_file():
         raise FileNotFoundError(f"no model preset {name!r}: {path} does not exist")
-    # the preset reads R-Net's input width from the ablation group; summarise the full model (4 maps)
-    root = OmegaConf.merge({"ablation": OmegaConf.load(CONF_DIR.parent / "ablation" / "full.yaml")},
-                           {"model": OmegaConf.load(path)})
-    return root.model
+    return compose_config(f"model={name}").model
 
 
 def example_inputs(key: str, net: nn.Module, batch: int, device: torch.device | str) -> tuple[torch.Tensor, ...]:
@@ -59,8 +58,9 @@ def measure_preset(cfg: DictConfig, batch: int = 24) -> dict[str, tuple[int, flo
     """``{net: (parameters, forward GFLOPs per image)}`` for the four nets of one preset (on ``meta``)."""
     rows = {}
     with torch.device("meta"):
+        model = build_model(cfg, compose_config().hull, channels_last=False)
         for key in NETS:
-            net = instantiate(cfg[key])
+            net = getattr(model, key)
             params = sum(p.numel() for p in net.parameters())
             flops = forward_flops(net, example_inputs(key, net, batch, "meta"))
             rows[key] = (params, flops / batch / 1e9)

@@ -2,7 +2,7 @@
 
 from psvh.stages.coarse import CoarseStage
 from psvh.stages.finetune import FinetuneStage
-from psvh.stages.module import ReconstructionModule, rnet_input_maps
+from psvh.stages.module import ReconstructionModule
 from psvh.stages.refine import RefineStage
 
-__all__ = ["CoarseStage", "RefineStage", "FinetuneStage", "ReconstructionModule", "rnet_input_maps"]
+__all__ = ["CoarseStage", "RefineStage", "FinetuneStage", "ReconstructionModule"]

@@ -20,11 +20,11 @@ class CoarseStage(ReconstructionModule):
     def __init__(self, *args, lr: Mapping[str, float], milestones: Mapping[str, Sequence[int]] | None = None,
                  gamma: float = 0.1, pose_weights: Sequence[float] = (1.0, 0.01, 0.2), angle_ce_weight: float = 0.1,
                  **kwargs):
+        kwargs["refine"] = False  # R-Net is untrained here: validation measures V, S and the pose
         super().__init__(*args, **kwargs)
         self.lr, self.milestones, self.gamma = dict(lr), dict(milestones or {}), gamma
         self.pose_weights, self.angle_ce_weight = tuple(pose_weights), angle_ce_weight
-        self.uses_refiner = False
-        self.rnet.requires_grad_(False)
+        self.model.rnet.requires_grad_(False)
 
     def training_step(self, batch: dict, batch_idx: int):
         out = self.predict_all(batch, "none", refine=False)
@@ -41,5 +41,5 @@ class CoarseStage(ReconstructionModule):
         return losses["loss"]
 
     def configure_optimizers(self):
-        return adam_per_net({"vnet": self.vnet, "snet": self.snet, "pnet": self.pnet}, self.lr, self.milestones,
-                            self.gamma)
+        m = self.model
+        return adam_per_net({"vnet": m.vnet, "snet": m.snet, "pnet": m.pnet}, self.lr, self.milestones, self.gamma)

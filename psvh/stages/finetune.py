@@ -6,7 +6,8 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 from psvh.stages.losses import angle_bin_ce, occupancy_bce, pose_l1
-from psvh.stages.module import HullSource, ReconstructionModule
+from psvh.model import HullSource
+from psvh.stages.module import ReconstructionModule
 from psvh.stages.optim import adam_per_net
 
 
@@ -43,5 +44,6 @@ class FinetuneStage(ReconstructionModule):
         return losses["loss"]
 
     def configure_optimizers(self):
-        nets = {"vnet": self.vnet, "snet": self.snet, "pnet": self.pnet, "rnet": self.rnet}
+        m = self.model
+        nets = {"vnet": m.vnet, "snet": m.snet, "pnet": m.pnet, "rnet": m.rnet}
         return adam_per_net(nets, self.lr, self.milestones, self.gamma)

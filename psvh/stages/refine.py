@@ -8,7 +8,8 @@ from collections.abc import Mapping, Sequence
 import torch
 
 from psvh.stages.losses import occupancy_bce
-from psvh.stages.module import HullSource, ReconstructionModule
+from psvh.model import HullSource
+from psvh.stages.module import ReconstructionModule
 from psvh.stages.optim import adam_per_net
 
 
@@ -21,20 +22,21 @@ class RefineStage(ReconstructionModule):
                  gamma: float = 0.1, train_hull: HullSource = "gt", **kwargs):
         super().__init__(*args, **kwargs)
         self.lr, self.milestones, self.gamma, self.train_hull = dict(lr), dict(milestones or {}), gamma, train_hull
-        for net in (self.vnet, self.snet, self.pnet):
+        for net in (self.model.vnet, self.model.snet, self.model.pnet):
             net.requires_grad_(False)
 
     def on_train_epoch_start(self) -> None:
-        for net in (self.vnet, self.snet, self.pnet):  # frozen nets stay in eval mode
+        for net in (self.model.vnet, self.model.snet, self.model.pnet):  # frozen nets stay in eval mode
             net.eval()
 
     def training_step(self, batch: dict, batch_idx: int):
+        model = self.model
         with torch.no_grad():
-            coarse = {"coarse_logits": self.vnet(batch["image"])}
+            coarse = {"coarse_logits": model.vnet(batch["image"])}
             if self.train_hull == "predicted":
-                coarse["silhouette_logits"] = self.snet(batch["image"])
-                coarse["pose"] = self.pnet(batch["image"], batch.get("category"))
-        out = self.refine(batch, coarse, self.train_hull)
+                coarse["silhouette_logits"] = model.snet(batch["image"])
+                coarse["pose"] = model.pnet(batch["image"], batch.get("category"))
+        out = model.refine(coarse, self.train_hull, batch["K"], batch["silhouette"], batch["pose"])
         losses = {"refined": occupancy_bce(out["refined_logits"], batch["voxels"])}
         losses["loss"] = losses["refined"]
         self.check_finite(losses)
@@ -42,4 +44,4 @@ class RefineStage(ReconstructionModule):
         return losses["loss"]
 
     def configure_optimizers(self):
-        return adam_per_net({"rnet": self.rnet}, self.lr, self.milestones, self.gamma)
+        return adam_per_net({"rnet": self.model.rnet}, self.lr, self.milestones, self.gamma)

@@ -60,7 +60,7 @@ def test_module_state_follows_the_device_through_the_epoch_hooks(make_module, st
     module.to(meta)
     assert _off_device(module, meta) == []
     module.on_test_epoch_start()  # resets the metrics for a test epoch
-    module._reset_metrics()  # what on_validation_epoch_end does after logging
+    module.evaluator.reset()  # what on_validation_epoch_end does after logging
     assert _off_device(module, meta) == [], "a hook put state back on the CPU"
 
 
@@ -90,11 +90,11 @@ def test_training_step_and_backward_create_no_tensor_off_the_input_device(make_m
 @pytest.mark.parametrize("stage", ["coarse", "finetune"])
 def test_test_step_creates_no_tensor_off_the_input_device(make_module, batch, stage):
     module = make_module(stage).eval()
-    module.uses_refiner = stage != "coarse"
+    module.refine_at_test = stage != "coarse"
     module.on_test_epoch_start()
     with torch.no_grad():
         _in_meta_context(lambda: module.test_step(batch, 0))
     assert _off_device(module, torch.device("cpu")) == []
-    assert int(module.iou_coarse.count.sum()) == len(batch["view"])
+    assert int(module.evaluator.iou_coarse.count.sum()) == len(batch["view"])
     rows = module._per_sample_rows[0]
     assert all(v.device.type == "cpu" and len(v) == len(batch["view"]) for v in rows.values())

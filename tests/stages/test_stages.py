@@ -11,7 +11,8 @@ from hydra.utils import instantiate
 
 from psvh.hull import visual_hull
 from psvh.pipeline import build_module
-from psvh.stages import CoarseStage, FinetuneStage, RefineStage, rnet_input_maps
+from psvh.model import rnet_input_maps
+from psvh.stages import CoarseStage, FinetuneStage, RefineStage
 
 NETS = ("vnet", "snet", "pnet", "rnet")
 TRAINS = {"coarse": {"vnet", "snet", "pnet"}, "refine": {"rnet"}, "finetune": set(NETS)}
@@ -40,7 +41,7 @@ def make_module(compose_psvh, tiny_overrides):
 
 
 def _snapshot(module) -> dict[str, dict[str, torch.Tensor]]:
-    return {n: {k: v.detach().clone() for k, v in getattr(module, n).state_dict().items()} for n in NETS}
+    return {n: {k: v.detach().clone() for k, v in getattr(module.model, n).state_dict().items()} for n in NETS}
 
 
 def _changed(before: dict, module) -> set[str]:
@@ -76,9 +77,9 @@ def test_refine_keeps_frozen_nets_in_eval_mode(make_module):
     module = make_module("refine")
     module.train()
     module.on_train_epoch_start()
-    assert not any(getattr(module, n).training for n in ("vnet", "snet", "pnet"))
-    assert module.rnet.training
-    assert not any(p.requires_grad for n in ("vnet", "snet", "pnet") for p in getattr(module, n).parameters())
+    assert not any(getattr(module.model, n).training for n in ("vnet", "snet", "pnet"))
+    assert module.model.rnet.training
+    assert not any(p.requires_grad for n in ("vnet", "snet", "pnet") for p in getattr(module.model, n).parameters())
 
 
 def test_rnet_input_maps_contents():
@@ -102,10 +103,11 @@ def test_rnet_input_maps_contents():
 def test_ablation_changes_what_rnet_sees(make_module, batch, ablation, channels):
     module = make_module("refine", f"ablation={ablation}").eval()
     seen = []
-    module.rnet.register_forward_pre_hook(lambda _, args: seen.append(args[0].detach().clone()))
+    module.model.rnet.register_forward_pre_hook(lambda _, args: seen.append(args[0].detach().clone()))
     with torch.no_grad():
-        coarse_logits = module.vnet(batch["image"])
-        out = module.refine(batch, {"coarse_logits": coarse_logits}, module.train_hull)
+        coarse_logits = module.model.vnet(batch["image"])
+        out = module.model.refine({"coarse_logits": coarse_logits}, module.train_hull, batch["K"],
+                                  batch["silhouette"], batch["pose"])
     (maps,) = seen
     assert maps.shape == (1, channels, 32, 32, 32)
     V = torch.sigmoid(coarse_logits.float())
@@ -130,10 +132,16 @@ def test_make_hull_sources(make_module, batch):
     pred = visual_hull(fake_sil, fake_pose, K)
     assert not torch.allclose(gt, pred)
     # gt ignores the predictions it is given; predicted uses exactly them
-    torch.testing.assert_close(module.make_hull(batch, "gt", fake_sil, fake_pose), gt)
-    torch.testing.assert_close(module.make_hull(batch, "predicted", fake_sil, fake_pose), pred)
-    assert module.make_hull(batch, "none", fake_sil, fake_pose) is None
-    assert make_module("finetune", "ablation=no_hull").make_hull(batch, "gt") is None
+    model = module.model
+    predicted = {"coarse_logits": torch.zeros(1, 1, 32, 32, 32), "silhouette_logits": torch.logit(fake_sil),
+                 "pose": fake_pose}
+    # gt ignores the predictions it is given; predicted uses exactly them
+    torch.testing.assert_close(model.refine(predicted, "gt", K, batch["silhouette"], batch["pose"])["hull"], gt)
+    torch.testing.assert_close(model.refine(predicted, "predicted", K, batch["silhouette"], batch["pose"])["hull"],
+                               pred, atol=1e-5, rtol=1e-5)
+    assert model.make_hull("none", K, fake_sil, fake_pose) is None
+    assert make_module("finetune", "ablation=no_hull").model.make_hull("gt", K, batch["silhouette"],
+                                                                        batch["pose"]) is None
 
 
 def test_predicted_hull_comes_from_snet_and_pnet(make_module, batch):
@@ -151,7 +159,7 @@ def test_finetune_gradient_reaches_pnet_through_the_hull(make_module, batch):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         module.training_step(batch, 0).backward()
-    grads = [p.grad for p in module.pnet.parameters() if p.grad is not None]
+    grads = [p.grad for p in module.model.pnet.parameters() if p.grad is not None]
     assert grads and any(g.abs().sum() > 0 for g in grads)  # only the PSVH layer links V+ to the pose
 
 
@@ -208,7 +216,7 @@ def test_per_net_learning_rates_and_milestones(make_module):
     groups = {g["name"]: g for g in opt.param_groups}
     assert set(groups) == {"vnet", "snet", "pnet"}  # R-Net is frozen in coarse: no group
     for name, group in groups.items():
-        assert {id(p) for p in group["params"]} == {id(p) for p in getattr(module, name).parameters()}
+        assert {id(p) for p in group["params"]} == {id(p) for p in getattr(module.model, name).parameters()}
 
     def lrs():
         return {n: g["lr"] for n, g in groups.items()}

@@ -30,7 +30,8 @@ def test_results_are_computed_inside_the_test_epoch(compose_psvh, tiny_overrides
     seen: list = []
 
     def spy(module):
-        for metric in (module.iou_coarse, module.iou_refined, module.silhouette_iou, module.pose_error):
+        ev = module.evaluator
+        for metric in (ev.iou_coarse, ev.iou_refined, ev.silhouette_iou, ev.pose_error):
             compute = metric.compute
 
             def recorded(*args, _compute=compute, **kwargs):
