@@ -167,11 +167,13 @@ def register() -> None:
 
 # ------------------------------------------------------------------------------------------- the chain
 def stage_definitions(cfg: DictConfig) -> dict[str, DictConfig]:
-    """Every stage this config defines, by name: the ``stages`` node and the chosen ``stage``."""
+    """Every stage this config defines, by name: the ``stages`` node and the chosen ``stage``. Empty for a
+    config stored before the stage files said what each stage follows and trains (its ``stage`` holds only a
+    name), so readers of old checkpoints can tell and fall back."""
     stages = dict(cfg.get("stages") or {})
     if cfg.get("stage") is not None:
         stages[cfg.stage.name] = cfg.stage
-    return stages
+    return {name: node for name, node in stages.items() if "trains" in node}
 
 
 def _definition(cfg: DictConfig, stage: str) -> DictConfig:

@@ -173,6 +173,15 @@ def test_upstreams_seed_offsets_and_trained_nets_match_the_old_tuple(overrides):
         assert upstream_of(cfg, "eval") == "finetune" and seed_offset(cfg, "eval") == 0 and not is_trained(cfg, "eval")
 
 
+def test_a_config_stored_before_the_stage_files_defines_no_stages():
+    """A checkpoint's stored config from before (``stage: {name: finetune}``, no ``stages``) defines nothing,
+    so its readers fall back instead of reading a chain that is not there."""
+    from psvh.config import stage_definitions
+
+    assert stage_definitions(OmegaConf.create({"stage": {"name": "finetune"}, "ablation": {"finetune": True}})) == {}
+    assert list(stage_definitions(_compose("+stage=eval"))) == [*OLD_CHAIN, "eval"]
+
+
 def test_no_finetune_says_where_its_chain_ends_and_the_log_says_so(caplog):
     assert _compose("ablation=no_finetune").ablation.last_stage == "refine"
     assert "last_stage: refine" in (CONF / "ablation" / "no_finetune.yaml").read_text()
