@@ -259,6 +259,12 @@ def test_a_new_stage_is_one_yaml_file(conf_copy):
     assert all(stage_key(cfg, s) == stage_key(before, s) for s in OLD_CHAIN)
     assert stage_key(cfg, "polish") not in {stage_key(before, s) for s in OLD_CHAIN}
     assert stage_chain(_compose("+stage=polish", "ablation=no_finetune", conf=conf_copy)) == ["coarse", "refine"]
+    # and the pipeline builds it: its module, seeded and keyed, optimising what the file says it trains
+    from psvh.pipeline import build_module
+
+    module = build_module(cfg, "polish", ["car"])
+    assert module.stage_key == stage_key(cfg, "polish")
+    assert [g["name"] for g in module.configure_optimizers()["optimizer"].param_groups] == list(cfg.stage.trains)
 
 
 # ------------------------------------------------------------------ no behaviour change: the stage keys
