@@ -44,7 +44,8 @@ class ConfigError(RuntimeError):
 
 class _Choice(str, Enum):
     """A config choice that is also its string: compares, hashes, formats and serialises to JSON as its value,
-    so code written for the plain strings (``source == "gt"``) and the stage keys are unchanged."""
+    so code written for the plain strings (``source == "gt"``) and the stage keys are unchanged. Members are
+    named as their values: an Enum hashes by name, and dict lookups by the plain string rely on it."""
 
     def __str__(self) -> str:
         return self.value
