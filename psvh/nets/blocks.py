@@ -9,7 +9,8 @@ which have fast bfloat16 kernels on CPU (oneDNN) and GPU.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any, TypedDict
 
 import torch
 from torch import nn
@@ -135,6 +136,45 @@ class UpBlock3d(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         d0 = self.up(x)
         return d0 if self.body is None else d0 + self.body(d0)
+
+
+class Decoder3dOptions(TypedDict, total=False):
+    """Keyword arguments shared by the two 3-D decoders, V-Net's :class:`~psvh.nets.vnet.VoxelDecoder` and
+    :class:`~psvh.nets.rnet.RNet` (paper values in :data:`DECODER_3D_DEFAULTS`).
+
+    * ``block_convs``: 3³ convs after each stride-2 up-conv, an int or one per up-block (paper 2).
+    * ``head_channels``: channels of the stride-1 block at 32³ (paper 16); 0 = no head block.
+    * ``head_convs``: 3³ convs inside the head block (paper 3).
+    * ``subvoxel``: no 32³ stage: the last 3³ conv gives 8 logits per 16³ cell, one per voxel of its 2³ block
+      (3-D pixel shuffle, :func:`depth_to_space_3d`); each net says what else it changes (paper false).
+    """
+
+    block_convs: int | Sequence[int]
+    head_channels: int
+    head_convs: int
+    subvoxel: bool
+
+
+DECODER_3D_DEFAULTS = Decoder3dOptions(block_convs=2, head_channels=16, head_convs=3, subvoxel=False)
+
+
+def decoder_3d_options(owner: str, options: Mapping[str, Any]) -> Decoder3dOptions:
+    """``options`` over :data:`DECODER_3D_DEFAULTS`; an unknown name raises ``TypeError`` naming the known ones."""
+    unknown = sorted(set(options) - set(DECODER_3D_DEFAULTS))
+    if unknown:
+        raise TypeError(f"{owner} got unexpected keyword argument(s) {unknown}; its 3-D decoder options are "
+                        f"{list(DECODER_3D_DEFAULTS)}")
+    return Decoder3dOptions(**{**DECODER_3D_DEFAULTS, **options})
+
+
+def decoder_3d_head(in_channels: int, options: Decoder3dOptions) -> tuple[nn.Module, nn.Conv3d]:
+    """The last two modules of a 3-D decoder, created in this order: the stride-1 head block
+    (:class:`UpBlock3d`, ``nn.Identity`` when ``head_channels`` is 0), and the 3³ conv to one logit per voxel
+    (8 per cell when ``subvoxel``). Shape: ``B×in_channels×D×H×W -> B×(1 or 8)×D×H×W``."""
+    head_channels = options["head_channels"]
+    head = (UpBlock3d(in_channels, head_channels, options["head_convs"], upsample=False) if head_channels > 0
+            else nn.Identity())
+    return head, conv3d(head_channels if head_channels > 0 else in_channels, 8 if options["subvoxel"] else 1, 3)
 
 
 def space_to_depth_3d(x: torch.Tensor, factor: int = 2) -> torch.Tensor:

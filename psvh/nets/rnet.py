@@ -12,12 +12,13 @@ all probabilities in [0, 1] on the same 32³ grid as V.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Unpack
 
 import torch
 from torch import nn
 
-from psvh.nets.blocks import (UpBlock3d, activation, check_shape, conv3d, depth_to_space_3d, per_stage,
-                              space_to_depth_3d, xavier_init_)
+from psvh.nets.blocks import (Decoder3dOptions, UpBlock3d, activation, check_shape, conv3d, decoder_3d_head,
+                              decoder_3d_options, depth_to_space_3d, per_stage, space_to_depth_3d, xavier_init_)
 
 VALID_IN_CHANNELS = (1, 2, 4)
 GRID = 32
@@ -34,34 +35,25 @@ class RNet(nn.Module):
         channels: encoder widths at 32³, 16³, 8³, 4³ (paper 32, 64, 128, 256); the decoder mirrors them.
         first_kernel: kernel of e1 (paper 5).
         bottleneck_channels: width of the 1³ code (paper 512).
-        block_convs: 3³ convs after each decoder up-conv (8³, 16³, 32³), an int or one per block (paper 2).
-        head_channels: channels of the stride-1 block at 32³ (paper 16); 0 = no head block.
-        head_convs: 3³ convs inside the head block (paper 3).
-        subvoxel: no 32³ stage: the maps enter as 16³ cells with 8·C channels (each 2³ block's voxels,
-            lossless), ``channels`` and ``block_convs`` list 16³, 8³, 4³ (three and two entries), and the last
-            conv gives 8 logits per cell (3-D pixel shuffle). Every voxel's hull value still reaches the
-            output at full resolution; the 32³ maps with 8–16 channels, which cost memory traffic rather than
-            arithmetic on a CPU, are gone.
+        **decoder: :class:`~psvh.nets.blocks.Decoder3dOptions`: ``block_convs`` (3³ convs after each decoder
+            up-conv at 8³, 16³, 32³), ``head_channels``, ``head_convs``, ``subvoxel``. With ``subvoxel`` there
+            is no 32³ stage: the maps enter as 16³ cells with 8·C channels (each 2³ block's voxels, lossless),
+            ``channels`` and ``block_convs`` list 16³, 8³, 4³ (three and two entries), and the last conv gives
+            8 logits per cell. Every voxel's hull value still reaches the output at full resolution; the 32³
+            maps with 8–16 channels, which cost memory traffic rather than arithmetic on a CPU, are gone.
     """
 
-    def __init__(
-        self,
-        in_channels: int = 4,
-        channels: Sequence[int] = (32, 64, 128, 256),
-        first_kernel: int = 5,
-        bottleneck_channels: int = 512,
-        block_convs: int | Sequence[int] = 2,
-        head_channels: int = 16,
-        head_convs: int = 3,
-        subvoxel: bool = False,
-    ) -> None:
+    def __init__(self, in_channels: int = 4, channels: Sequence[int] = (32, 64, 128, 256), first_kernel: int = 5,
+                 bottleneck_channels: int = 512, **decoder: Unpack[Decoder3dOptions]) -> None:
         super().__init__()
+        opts = decoder_3d_options("RNet", decoder)
+        subvoxel = opts["subvoxel"]
         if in_channels not in VALID_IN_CHANNELS:
             raise ValueError(f"RNet in_channels must be one of {VALID_IN_CHANNELS} ([V], [V,H] or "
                              f"[V,H,V(1-H),H(1-V)]), got {in_channels}")
         levels = 3 if subvoxel else 4
         channels = per_stage(channels, levels, "channels")
-        convs = per_stage(block_convs, levels - 1, "block_convs")
+        convs = per_stage(opts["block_convs"], levels - 1, "block_convs")
         self.in_channels, self.channels, self.subvoxel = in_channels, channels, subvoxel
         # encoder e1 (full size), e2.. (stride 2) down to 4³; decoder d2.. mirrors it (d1 is the FC below)
         self.e1 = nn.Sequential(conv3d(in_channels * (8 if subvoxel else 1), channels[0], first_kernel), activation())
@@ -73,9 +65,7 @@ class RNet(nn.Module):
         self.d1 = nn.Sequential(nn.Linear(bottleneck_channels, c4 * 64), activation())
         for i in range(levels - 1):
             self.add_module(f"d{i + 2}", UpBlock3d(channels[-1 - i], channels[-2 - i], convs[i]))
-        c1 = channels[0]
-        self.head = UpBlock3d(c1, head_channels, head_convs, upsample=False) if head_channels > 0 else nn.Identity()
-        self.out = conv3d(head_channels if head_channels > 0 else c1, 8 if subvoxel else 1, 3)
+        self.head, self.out = decoder_3d_head(channels[0], opts)
         # plain lists (not registered again) of the modules above, in the order forward runs them
         self._downs = [getattr(self, f"e{i}") for i in range(2, levels + 1)]
         self._ups = [getattr(self, f"d{i}") for i in range(2, levels + 1)]

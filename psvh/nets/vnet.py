@@ -9,10 +9,13 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 
+from typing import Unpack
+
 import torch
 from torch import nn
 
-from psvh.nets.blocks import UpBlock3d, activation, conv3d, depth_to_space_3d, per_stage, xavier_init_
+from psvh.nets.blocks import (Decoder3dOptions, UpBlock3d, activation, decoder_3d_head, decoder_3d_options,
+                              depth_to_space_3d, per_stage, xavier_init_)
 from psvh.nets.encoder import build_encoder
 
 
@@ -22,36 +25,26 @@ class VoxelDecoder(nn.Module):
     Args:
         feature_dim: input feature size.
         channels: channels at 4³, 8³, 16³, 32³ (paper 256, 128, 64, 32).
-        block_convs: 3³ convs after each stride-2 up-conv, an int or one per up-block (paper 2).
-        head_channels: channels of the stride-1 block at 32³ (paper 16); 0 = no head block.
-        head_convs: 3³ convs inside the head block (paper 3).
-        subvoxel: no 32³ stage: ``channels`` and ``block_convs`` stop at 16³ (three and two entries), and the
-            last 3³ conv gives 8 logits per 16³ cell, one per voxel of its 2³ block (3-D pixel shuffle).
-            Multi-channel 32³ maps cost memory traffic, not arithmetic, on a CPU: without them the decoder
-            does more FLOPs in less time.
+        **options: :class:`~psvh.nets.blocks.Decoder3dOptions` (``block_convs``, ``head_channels``,
+            ``head_convs``, ``subvoxel``). With ``subvoxel`` there is no 32³ stage: ``channels`` and
+            ``block_convs`` stop at 16³ (three and two entries). Multi-channel 32³ maps cost memory traffic,
+            not arithmetic, on a CPU: without them the decoder does more FLOPs in less time.
     """
 
-    def __init__(
-        self,
-        feature_dim: int = 1024,
-        channels: Sequence[int] = (256, 128, 64, 32),
-        block_convs: int | Sequence[int] = 2,
-        head_channels: int = 16,
-        head_convs: int = 3,
-        subvoxel: bool = False,
-    ) -> None:
+    def __init__(self, feature_dim: int = 1024, channels: Sequence[int] = (256, 128, 64, 32),
+                 **options: Unpack[Decoder3dOptions]) -> None:
         super().__init__()
+        opts = decoder_3d_options("VoxelDecoder", options)
+        subvoxel = opts["subvoxel"]
         ups = 2 if subvoxel else 3
         channels = per_stage(channels, ups + 1, "decoder channels")
-        convs = per_stage(block_convs, ups, "block_convs")
+        convs = per_stage(opts["block_convs"], ups, "block_convs")
         self.channels, self.subvoxel = channels, subvoxel
         # The 4³ valid transposed conv of a 1³ input is exactly a linear layer to 4³×C (a faster GEMM).
         self.fc = nn.Linear(feature_dim, channels[0] * 64)
         self.act = activation()
         self.ups = nn.Sequential(*(UpBlock3d(channels[i], channels[i + 1], convs[i]) for i in range(ups)))
-        last = channels[-1]
-        self.head = UpBlock3d(last, head_channels, head_convs, upsample=False) if head_channels > 0 else nn.Identity()
-        self.out = conv3d(head_channels if head_channels > 0 else last, 8 if subvoxel else 1, 3)
+        self.head, self.out = decoder_3d_head(channels[-1], opts)
 
     def forward(self, feature: torch.Tensor) -> torch.Tensor:
         x = self.act(self.fc(feature)).view(feature.shape[0], self.channels[0], 4, 4, 4)
@@ -67,23 +60,17 @@ class VNet(nn.Module):
     Args:
         encoder: :class:`~psvh.nets.encoder.ImageEncoder` kwargs (``None`` = paper encoder).
         feature_dim: encoder FC size (paper 1024).
-        decoder_channels, block_convs, head_channels, head_convs, subvoxel: see :class:`VoxelDecoder`.
+        decoder_channels: :class:`VoxelDecoder`'s ``channels``.
+        **decoder: :class:`~psvh.nets.blocks.Decoder3dOptions` (``block_convs``, ``head_channels``,
+            ``head_convs``, ``subvoxel``), see :class:`VoxelDecoder`.
     """
 
-    def __init__(
-        self,
-        encoder: Mapping | None = None,
-        feature_dim: int = 1024,
-        decoder_channels: Sequence[int] = (256, 128, 64, 32),
-        block_convs: int | Sequence[int] = 2,
-        head_channels: int = 16,
-        head_convs: int = 3,
-        subvoxel: bool = False,
-    ) -> None:
+    def __init__(self, encoder: Mapping | None = None, feature_dim: int = 1024,
+                 decoder_channels: Sequence[int] = (256, 128, 64, 32), **decoder: Unpack[Decoder3dOptions]) -> None:
         super().__init__()
+        opts = decoder_3d_options("VNet", decoder)
         self.encoder = build_encoder(encoder, feature_dim)
-        self.decoder = VoxelDecoder(feature_dim, decoder_channels, block_convs, head_channels, head_convs,
-                                    subvoxel)
+        self.decoder = VoxelDecoder(feature_dim, decoder_channels, **opts)
         xavier_init_(self)
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:

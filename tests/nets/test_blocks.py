@@ -1,4 +1,5 @@
-"""Tests of psvh/nets/blocks: the 3-D space-to-depth / pixel-shuffle pair and the subvoxel 3D nets built on it."""
+"""Tests of psvh/nets/blocks: the 3-D space-to-depth / pixel-shuffle pair, the shared 3-D decoder options and
+head, and the subvoxel 3D nets built on them."""
 
 from __future__ import annotations
 
@@ -6,7 +7,8 @@ import pytest
 import torch
 
 from psvh.nets import RNet, VNet
-from psvh.nets.blocks import depth_to_space_3d, space_to_depth_3d
+from psvh.nets.blocks import (DECODER_3D_DEFAULTS, decoder_3d_head, decoder_3d_options, depth_to_space_3d,
+                              space_to_depth_3d)
 
 
 def test_space_to_depth_channel_order_by_hand() -> None:
@@ -60,3 +62,21 @@ def test_subvoxel_rnet_sees_every_voxel_of_its_maps() -> None:
             assert (net(moved, coarse) - base).abs()[0, 0][voxel] > 0
     with pytest.raises(ValueError, match="channels needs 3 entries"):
         RNet(channels=[8, 16, 32, 64], subvoxel=True)
+
+
+def test_decoder_3d_options_fill_paper_defaults_and_reject_unknown_names() -> None:
+    assert decoder_3d_options("VNet", {}) == DECODER_3D_DEFAULTS
+    assert decoder_3d_options("VNet", {"head_channels": 0})["head_channels"] == 0
+    with pytest.raises(TypeError, match=r"RNet got unexpected keyword argument\(s\) \['head_conv'\]"):
+        RNet(head_conv=2)
+    with pytest.raises(TypeError, match=r"VNet got unexpected keyword argument\(s\) \['subvoxels'\]"):
+        VNet(subvoxels=True)
+
+
+@pytest.mark.parametrize("head_channels, subvoxel, modules", [(16, False, ("UpBlock3d", 16, 1)),
+                                                              (0, True, ("Identity", 8, 8))])
+def test_decoder_3d_head_builds_head_block_then_logit_conv(head_channels, subvoxel, modules) -> None:
+    options = decoder_3d_options("test", {"head_channels": head_channels, "head_convs": 1, "subvoxel": subvoxel})
+    head, out = decoder_3d_head(8, options)
+    assert (type(head).__name__, out.in_channels, out.out_channels) == modules
+    assert out(head(torch.zeros(1, 8, 4, 4, 4))).shape == (1, modules[2], 4, 4, 4)
