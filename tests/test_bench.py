@@ -69,7 +69,7 @@ def test_cpu_kind_names_the_precision():
 def test_cudnn_benchmark_is_the_training_setting():
     """The bench takes cudnn.benchmark from the trainer config training composes (issue 12, item 10), not a
     value of its own: it follows an override, and Lightning's rule for null."""
-    from psvh.bench import compose_config
+    from psvh.compose import compose_config
 
     for device, trainer in ((torch.device("cuda"), "trainer=gpu"), (torch.device("cpu"), "trainer=cpu")):
         configured = compose_config(trainer).trainer.get("benchmark")

@@ -61,7 +61,7 @@ def test_schedule_gpu_hours_hand_computed():
 
 
 def test_paper_schedule_is_what_the_check_reads():
-    from psvh.bench import compose_config
+    from psvh.compose import compose_config
 
     cfg = compose_config("+stage=finetune", "training=paper")
     assert [int(cfg.training[s].max_steps) for s in ("coarse", "refine", "finetune")] == [80000, 80000, 40000]
@@ -104,12 +104,16 @@ def test_cuda_without_a_gpu_is_refused(tmp_path, capsys):
 
 @pytest.mark.parametrize("name", ["gpu_check", "predict", "bench", "pipeline"])
 def test_module_imports_without_rerun(name, monkeypatch):
-    """A fresh copy of the module is executed with ``import rerun`` failing and psvh.callbacks (which imports
-    rerun at module level) forgotten, so an eager rerun import anywhere in its chain raises here."""
+    """A fresh copy of the module (a package: its ``__init__``, which imports its modules afresh) is executed
+    with ``import rerun`` failing and psvh.callbacks (which imports rerun at module level) forgotten, so an eager
+    rerun import anywhere in its chain raises here."""
     monkeypatch.setitem(sys.modules, "rerun", None)  # `import rerun` raises ModuleNotFoundError
-    for cached in [m for m in sys.modules if m == "psvh.callbacks" or m.startswith("psvh.callbacks.")]:
-        monkeypatch.delitem(sys.modules, cached)
-    spec = importlib.util.spec_from_file_location(f"_no_rerun_{name}", REPO / "psvh" / f"{name}.py")
+    for forget in ("psvh.callbacks", f"psvh.{name}"):
+        for cached in [m for m in sys.modules if m == forget or m.startswith(forget + ".")]:
+            monkeypatch.delitem(sys.modules, cached)
+    path = REPO / "psvh" / f"{name}.py"
+    path = path if path.is_file() else REPO / "psvh" / name / "__init__.py"
+    spec = importlib.util.spec_from_file_location(f"_no_rerun_{name}", path)
     module = importlib.util.module_from_spec(spec)
     monkeypatch.setitem(sys.modules, spec.name, module)
     spec.loader.exec_module(module)
