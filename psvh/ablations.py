@@ -1,11 +1,20 @@
-"""``python -m psvh.ablations [overrides]`` (``make ablations``): the paper's Table 1–3 as one sweep.
+"""``python -m psvh.ablations [overrides]`` (``make ablations``): the paper's Table 1–3 from one declared sweep.
 
-1. a Hydra multirun of ``+stage=finetune`` over the five ablations (``coarse`` trains once, ``refine`` once
-   per R-Net input — stage checkpoints are keyed by their config);
-2. the full model on test images with natural-image backgrounds (Table 2);
-3. the full model on the real R2N2 models in ``../shared/data/r2n2_real`` when present (sim-to-real);
-4. tables (markdown + csv) with the paper's numbers beside ours, and Fig. 5 / Fig. 8-style plots, into
+The jobs are config (``conf/sweep/``):
+
+1. ``+sweep=ablations``: one Hydra multirun of ``+stage=finetune`` over every ``conf/ablation/*.yaml``
+   (``hydra.sweeper.params: {ablation: glob(*)}``; ``coarse`` trains once, ``refine`` once per R-Net input —
+   stage checkpoints are keyed by their config);
+2. one run per ``conf/sweep/eval/*.yaml``, each an evaluation of the full model that reuses its stages:
+   ``table2_images`` (Table 2, natural-image backgrounds) and ``sim_to_real`` (the real R2N2 models of
+   ``../shared/data/r2n2_real`` through ``test_data``; skipped when that tree is absent);
+3. tables (markdown + csv) with the paper's numbers beside ours, and Fig. 5 / Fig. 8-style plots, into
    ``outputs/ablations/<time>/`` with ``outputs/ablations/latest`` pointing at it.
+
+Each run folder's ``config.yaml`` (the resolved config ``run_pipeline`` writes) names its role in
+``sweep_job`` (``ablation``, or the evaluation's name); :func:`collect` finds the jobs by it, never by folder
+names. The ablations and the evaluations are two Hydra launches, not one: the basic sweeper runs the product of
+its parameters, and five ablations plus two evaluations of one of them is not a product.
 
 Columns are the categories the runs' ``metrics.json`` list (``protocol.categories``, i.e. ``data.categories``
 in its order; the default config's is the paper's: car, airplane, chair, couch). Every "Mean" cell is the mean
@@ -24,11 +33,14 @@ import os
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+
+import yaml
 
 from psvh.io import atomic_write_text
 
-ABLATIONS = ("full", "no_hull", "gt_hull", "no_prob_maps", "no_finetune")
+CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
 PAPER_COLUMNS = ("car", "airplane", "chair", "couch")  # the order of the paper's tuples below (then the mean)
 PAPER_TABLE1 = {  # paper Table 1 (shape IoU at 0.4)
     "Before Refine.": (0.819, 0.537, 0.499, 0.667, 0.631),
@@ -60,6 +72,7 @@ def _row(per_category: dict, mean, sample_mean) -> Row:
 
 
 def _run(args: list[str]) -> None:
+    """One ``python -m psvh.run`` launch (its own process: Lightning's DDP ranks re-run ``psvh.run``)."""
     command = [sys.executable, "-m", "psvh.run", *args]
     print("+", " ".join(command), flush=True)
     subprocess.run(command, check=True)
@@ -159,63 +172,87 @@ def write_table(folder: Path, name: str, title: str, columns: list[str], rows: d
     return text
 
 
-def collect(sweep_dir: Path) -> dict[str, dict]:
-    """metrics.json of each ablation job of a sweep folder, by ablation name."""
-    found = {}
-    for name in ABLATIONS:
-        for path in sorted(sweep_dir.glob(f"*_{name}/metrics.json")):
-            found[name] = json.loads(path.read_text()) | {"run_dir": str(path.parent)}
-    missing = [a for a in ABLATIONS if a not in found]
-    if missing:
-        raise SystemExit(f"{sweep_dir}: no metrics.json for ablations {missing}; rerun `make ablations`")
-    return found
+@dataclass
+class Sweep:
+    """A sweep folder's jobs, found by the role (``sweep_job``) their run folder's ``config.yaml`` names; each
+    metrics dict is the job's ``metrics.json`` plus ``run_dir``."""
+
+    ablations: dict[str, dict]    # ablation name → metrics (the +sweep=ablations jobs)
+    evaluations: dict[str, dict]  # evaluation name (conf/sweep/eval/<name>.yaml) → metrics
 
 
-def tables(sweep_dir: Path) -> str:
-    results = collect(sweep_dir)
+def collect(sweep_dir: Path) -> Sweep:
+    """Every job under ``sweep_dir`` (any depth, any folder name) whose resolved ``config.yaml`` names a
+    ``sweep_job``: ``ablation`` jobs by their ``ablation.name``, the others by the evaluation's name."""
+    sweep = Sweep({}, {})
+    for path in sorted(sweep_dir.rglob("metrics.json")):
+        config = path.parent / "config.yaml"
+        role = (yaml.safe_load(config.read_text()) or {}).get("sweep_job") if config.is_file() else None
+        if role is None:
+            continue
+        metrics = json.loads(path.read_text()) | {"run_dir": str(path.parent)}
+        jobs, name = (sweep.ablations, metrics["ablation"]) if role == "ablation" else (sweep.evaluations, role)
+        if name in jobs:
+            raise SystemExit(f"{sweep_dir}: two {role} jobs named {name} ({jobs[name]['run_dir']}, {path.parent}); "
+                             "one sweep folder holds one sweep")
+        jobs[name] = metrics
+    if "full" not in sweep.ablations:
+        raise SystemExit(f"{sweep_dir}: no metrics.json of a sweep_job=ablation run of ablation=full (every table "
+                         "reads it); rerun `make ablations`")
+    return sweep
+
+
+def table_specs(sweep: Sweep) -> list[dict]:
+    """The tables of a sweep, each as :func:`write_table`'s arguments (less the folder)."""
+    results = sweep.ablations
     columns = categories_of(results)
-    out = []
-    table1 = {row: _iou_row(results[a], which, results[a]["run_dir"]) for row, (a, which) in ROW_SOURCE.items()}
-    protocol = results["full"]["protocol"]
+    full, where = results["full"], results["full"]["run_dir"]
+    protocol = full["protocol"]
+    table1 = {row: _iou_row(results[a], which, results[a]["run_dir"]) for row, (a, which) in ROW_SOURCE.items()
+              if a in results}
+    named = {a for a, _ in ROW_SOURCE.values()}
+    table1 |= {a: _iou_row(m, "after", m["run_dir"]) for a, m in sorted(results.items()) if a not in named}
     note = (f"Shape IoU at 0.4, mean of per-image IoU per category; {protocol['test_objects']} test objects × "
             f"{protocol['views_per_model']} views, split sha256 {protocol['split_sha256_12']}, "
             f"data {protocol['dataset_root']}. Before Refine. is Stage-1 V (the coarse checkpoint). "
             "Paper: ShapeNet renderings of 3D-R2N2.")
-    out.append(write_table(sweep_dir, "table1", "Table 1: shape IoU", columns, table1, PAPER_TABLE1, note=note))
-    full, where = results["full"]["test"], results["full"]["run_dir"]
-    pose, sil = full["pose"], full["silhouette_iou"]
+    absent = sorted(named - set(results))
+    if absent:  # a narrowed sweep, e.g. hydra.sweeper.params.ablation='full,no_hull'
+        note += f" Not in this sweep (rows left out): {', '.join(absent)}."
+    specs = [dict(name="table1", title="Table 1: shape IoU", columns=columns, rows=table1, paper=PAPER_TABLE1,
+                  note=note)]
+    pose, sil = full["test"]["pose"], full["test"]["silhouette_iou"]
     table3 = {"Rotation error (°)": _pose_row(pose, "rotation", "deg", where),
               "Rotation error, median (°)": _median_row(pose, "rotation", "deg"),
               "Translation error (%)": _pose_row(pose, "translation", "pct", where),
               "Silhouette IoU": _block_row(sil, where)}
-    out.append(write_table(sweep_dir, "table3", "Table 3: pose and silhouette (full model)", columns, table3,
-                           PAPER_TABLE3, digits=3,
-                           note="Paper reports means per category; the median row has no paper value."))
-    images = sweep_dir / "table2_images" / "metrics.json"
-    if images.is_file():
-        crop = json.loads(images.read_text())
-        categories_of({"full": results["full"], "table2_images": crop})
-        table2 = {"Clean": _iou_row(results["full"], "after", where),
-                  "Image crop.": _iou_row(crop, "after", images)}
-        out.append(write_table(sweep_dir, "table2", "Table 2: shape IoU by test background (full model)", columns,
-                               table2, PAPER_TABLE2))
-    real = sweep_dir / "sim_to_real" / "metrics.json"
-    if real.is_file():
-        out.append(sim_to_real_table(sweep_dir, json.loads(real.read_text()), columns, real))
-    figures(sweep_dir, results)
+    specs.append(dict(name="table3", title="Table 3: pose and silhouette (full model)", columns=columns,
+                      rows=table3, paper=PAPER_TABLE3,
+                      note="Paper reports means per category; the median row has no paper value."))
+    crop = sweep.evaluations.get("table2_images")
+    if crop is not None:
+        categories_of({"full": full, "table2_images": crop})
+        table2 = {"Clean": _iou_row(full, "after", where), "Image crop.": _iou_row(crop, "after", crop["run_dir"])}
+        specs.append(dict(name="table2", title="Table 2: shape IoU by test background (full model)",
+                          columns=columns, rows=table2, paper=PAPER_TABLE2))
+    real = sweep.evaluations.get("sim_to_real")
+    if real is not None:  # Before = before_refine: Stage-1 V of the coarse checkpoint, as Table 1's Before row
+        rows = {"Before refine (V, stage 1)": _iou_row(real, "before", real["run_dir"]),
+                "After refine (V⁺)": _iou_row(real, "after", real["run_dir"])}
+        note = ("The full model trained on the embedded data, on the real R2N2 models of "
+                f"`{real['protocol']['dataset_root']}` ({real['protocol']['test_images']} views), IoU at 0.4. "
+                "The paper has no sim-to-real figures.")
+        specs.append(dict(name="sim_to_real", title="Sim-to-real: shape IoU", rows=rows, paper={}, note=note,
+                          columns=[c for c in columns if c in real["protocol"]["categories"]]))
+    return specs
+
+
+def tables(sweep_dir: Path) -> str:
+    """Every table of :func:`table_specs` (markdown + csv) and the figures into ``sweep_dir``; the markdown."""
+    sweep = collect(sweep_dir)
+    out = [write_table(sweep_dir, **spec) for spec in table_specs(sweep)]
+    figures(sweep_dir, sweep.ablations)
     return "\n".join(out)
-
-
-def sim_to_real_table(sweep_dir: Path, m: dict, trained: list[str], where: Path) -> str:
-    """sim_to_real.md/.csv: Stage-1 V (``before_refine``: the coarse checkpoint, as Table 1's Before row) and
-    V⁺ of the full model on the real R2N2 models, columns in the training order of ``trained``."""
-    columns = [c for c in trained if c in m["protocol"]["categories"]]
-    rows = {"Before refine (V, stage 1)": _iou_row(m, "before", where),
-            "After refine (V⁺)": _iou_row(m, "after", where)}
-    note = ("The full model trained on the embedded data, on the real R2N2 models of "
-            f"`{m['protocol']['dataset_root']}` ({m['protocol']['test_images']} views), IoU at 0.4. The paper has "
-            "no sim-to-real figures.")
-    return write_table(sweep_dir, "sim_to_real", "Sim-to-real: shape IoU", columns, rows, {}, note=note)
 
 
 def real_categories(trained: list[str], root: Path = REAL_R2N2) -> list[str]:
@@ -280,28 +317,46 @@ def point_latest(sweep_dir: Path) -> Path:
     return latest
 
 
+def evaluation_names(conf_dir: Path = CONF_DIR) -> list[str]:
+    """The extra evaluations: one per ``conf/sweep/eval/*.yaml``."""
+    return sorted(p.stem for p in (conf_dir / "sweep" / "eval").glob("*.yaml"))
+
+
+def evaluation_overrides(name: str, trained: list[str]) -> list[str] | None:
+    """What an evaluation needs beyond its file (values derived at run time); None: skip it."""
+    if name != "sim_to_real":
+        return []
+    real = real_categories(trained, REAL_R2N2) if REAL_R2N2.is_dir() else []
+    if not real:
+        print(f"sim-to-real skipped: {REAL_R2N2} is absent or holds none of {trained}")
+        return None
+    if real != trained[:len(real)]:
+        print(f"warning: sim-to-real evaluates {real}, not a prefix of the trained {trained}: their category ids "
+              "differ from training's (the P-Net's category input sees other ids)")
+    return [f"test_data.root={REAL_R2N2}", f"test_data.categories=[{','.join(real)}]"]
+
+
+DECLARED = ("ablation=", "stage=", "+stage=", "stage.", "+sweep", "sweep_job=", "test_data", "hydra.sweep.dir=",
+            "hydra.run.dir=")
+
+
 def main(argv: list[str] | None = None) -> int:
     overrides = list(sys.argv[1:] if argv is None else argv)
+    declared = [o for o in overrides if o.startswith(DECLARED)]
+    if declared:
+        raise SystemExit(f"{declared}: the sweep declares its jobs (conf/sweep/); pass only overrides shared by "
+                         "every job, e.g. experiment=smoke or seed=1")
     output_root = Path(os.environ.get("PSVH_OUTPUT_ROOT", "outputs"))
     sweep_dir = (output_root / "ablations" / time.strftime("%Y-%m-%d_%H-%M-%S")).resolve()
     started = time.perf_counter()
-    _run(["-m", "+stage=finetune", f"ablation={','.join(ABLATIONS)}", f"hydra.sweep.dir={sweep_dir}",
-          "hydra.sweep.subdir=${hydra.job.num}_${ablation.name}", *overrides])
-    _run(["+stage=eval", "ablation=full", "data.test_background=images", f"hydra.run.dir={sweep_dir}/table2_images",
-          *overrides])
-    full = json.loads(next(p for p in sorted(sweep_dir.glob("*_full/metrics.json"))).read_text())
-    real = real_categories(full["protocol"]["categories"]) if REAL_R2N2.is_dir() else []
-    if real and real != full["protocol"]["categories"][:len(real)]:
-        print(f"warning: sim-to-real evaluates {real}, not a prefix of the trained {full['protocol']['categories']}: "
-              "their category ids differ from training's (the P-Net's category input sees other ids)")
-    if real:  # stage.coarse_ckpt: its V is the sim-to-real "Before refine" row (metrics["before_refine"])
-        ckpts = full["checkpoints"]
-        _run(["+stage=eval", "ablation=full", f"stage.ckpt={ckpts['finetune']}", f"stage.coarse_ckpt={ckpts['coarse']}",
-              f"data.root={REAL_R2N2}", "data.generate=null", f"data.categories=[{','.join(real)}]",
-              "data.test_split=all", "data.background_prob=0", f"hydra.run.dir={sweep_dir}/sim_to_real",
-              *[o for o in overrides if not o.startswith("data.")]])
-    else:
-        print(f"sim-to-real skipped: {REAL_R2N2} is absent or holds none of {full['protocol']['categories']}")
+    # hydra.sweeper.* (e.g. hydra.sweeper.params.ablation='full,no_hull') narrows the ablation sweep only
+    shared = [o for o in overrides if not o.startswith("hydra.sweeper.")]
+    _run(["-m", "+sweep=ablations", f"hydra.sweep.dir={sweep_dir}", *overrides])
+    trained = collect(sweep_dir).ablations["full"]["protocol"]["categories"]
+    for name in evaluation_names():
+        extra = evaluation_overrides(name, trained)
+        if extra is not None:
+            _run([f"+sweep/eval={name}", f"hydra.run.dir={sweep_dir / name}", *extra, *shared])
     print(tables(sweep_dir))
     latest = point_latest(sweep_dir)
     print(f"ablations: {time.perf_counter() - started:.0f} s; tables and figures in {latest} → {sweep_dir}")

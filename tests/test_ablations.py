@@ -1,16 +1,24 @@
-"""psvh.ablations' table writer on hand-made metrics.json dicts: both means labelled, the sim-to-real Before
-row from the coarse checkpoint's figures, categories from the config / the metrics files."""
+"""psvh.ablations: the table writer on hand-made run folders (both means labelled, the sim-to-real Before row
+from the coarse checkpoint's figures, categories from the config / the metrics files), jobs found by their
+config whatever their folders are named, the declared sweep (conf/sweep/) composed, and one smoke sweep."""
 
 from __future__ import annotations
 
 import csv
 import json
+import shutil
+import sys
 from pathlib import Path
 
 import pytest
+import yaml
 
 from psvh import ablations
-from psvh.ablations import ABLATIONS, PAPER_COLUMNS
+from psvh.ablations import PAPER_COLUMNS, ROW_SOURCE
+
+from .conftest import CONF_DIR
+
+ABLATIONS = tuple(dict.fromkeys(a for a, _ in ROW_SOURCE.values()))   # the paper's rows' ablations
 
 
 def block(per_category: dict, mean: float, sample_mean: float) -> dict:
@@ -37,10 +45,18 @@ def metrics(categories: list[str], after: dict, before: dict | None = None, iou_
     return out
 
 
+def write_job(folder: Path, m: dict, sweep_job: str = "ablation") -> Path:
+    """A run folder as run_pipeline leaves it: metrics.json and the resolved config.yaml (its role)."""
+    folder.mkdir(parents=True)
+    (folder / "metrics.json").write_text(json.dumps(m))
+    (folder / "config.yaml").write_text(yaml.safe_dump({"sweep_job": sweep_job, "ablation": {"name": m["ablation"]}}))
+    return folder
+
+
 def write_sweep(folder: Path, runs: dict[str, dict]) -> Path:
-    for i, (name, m) in enumerate(runs.items()):
-        (folder / f"{i}_{name}").mkdir(parents=True)
-        (folder / f"{i}_{name}" / "metrics.json").write_text(json.dumps(m))
+    """One run folder per job, named ``job<i>`` (no name the table builder could read a role from)."""
+    for i, m in enumerate(runs.values()):
+        write_job(folder / f"job{i}", m)
     return folder
 
 
@@ -125,8 +141,7 @@ def test_sim_to_real_before_row_reads_the_coarse_checkpoints_figures(tmp_path):
     real = metrics(["car", "airplane", "chair"], after=block({"car": 0.7, "airplane": 0.4, "chair": 0.3}, 0.4667, 0.5),
                    before=block({"car": 0.6, "airplane": 0.3, "chair": 0.2}, 0.3667, 0.4),       # stage-1 V
                    iou_before_test=block({"car": 0.11, "airplane": 0.11, "chair": 0.11}, 0.11, 0.11))  # finetuned V
-    (sweep / "sim_to_real").mkdir()
-    (sweep / "sim_to_real" / "metrics.json").write_text(json.dumps(real))
+    write_job(sweep / "x", real, sweep_job="sim_to_real")
     ablations.tables(sweep)
     text = (sweep / "sim_to_real.md").read_text()
     assert "| | car | airplane | chair | Mean |" in text
@@ -134,12 +149,61 @@ def test_sim_to_real_before_row_reads_the_coarse_checkpoints_figures(tmp_path):
     assert table_row(text, "After refine (V⁺)") == ["0.700 (–)", "0.400 (–)", "0.300 (–)", "0.467 (–)"]
     assert "0.110" not in text
     assert "After refine (V⁺) 0.500" in text
+    assert (sweep / "sim_to_real.csv").is_file()
 
 
 def test_sim_to_real_without_the_coarse_figures_is_refused(tmp_path):
-    m = metrics(["car"], after=block({"car": 0.7}, 0.7, 0.7), iou_before_test=block({"car": 0.1}, 0.1, 0.1))
+    after = block({"car": 0.7}, 0.7, 0.7)
+    sweep = sweep_of(tmp_path, ["car"], after, after)
+    write_job(sweep / "real", metrics(["car"], after=after, iou_before_test=block({"car": 0.1}, 0.1, 0.1)),
+              sweep_job="sim_to_real")
     with pytest.raises(SystemExit, match="before_refine"):
-        ablations.sim_to_real_table(tmp_path, m, ["car"], tmp_path / "metrics.json")
+        ablations.tables(sweep)
+
+
+def test_jobs_are_found_by_their_config_whatever_their_folders_are_named(tmp_path):
+    # folder names that lie (full's metrics in "0_no_hull"), nest, or say nothing: only config.yaml counts
+    cats = ["car"]
+    names = {"full": "0_no_hull", "no_hull": "a/b/c", "gt_hull": "table2_images", "no_prob_maps": "sim_to_real",
+             "no_finetune": "zz"}
+    for i, (a, folder) in enumerate(names.items()):
+        after = block({"car": i / 10}, i / 10, i / 10)
+        write_job(tmp_path / folder, metrics(cats, after, block({"car": 0.5}, 0.5, 0.5), name=a))
+    crop = metrics(cats, block({"car": 0.05}, 0.05, 0.05), name="full")
+    write_job(tmp_path / "1_full", crop, sweep_job="table2_images")
+    write_job(tmp_path / "no_role", metrics(cats, block({"car": 0.99}, 0.99, 0.99), name="full"), sweep_job=None)
+    sweep = ablations.collect(tmp_path)
+    assert sorted(sweep.ablations) == sorted(names) and list(sweep.evaluations) == ["table2_images"]
+    assert sweep.ablations["full"]["run_dir"] == str(tmp_path / "0_no_hull")
+    ablations.tables(tmp_path)
+    table1 = (tmp_path / "table1.md").read_text()
+    assert table_row(table1, "After Refine.")[0] == "0.000 (0.839)"            # full: job 0
+    assert table_row(table1, "Refine. w/o H")[0] == "0.100 (0.824)"            # no_hull, under a/b/c
+    assert table_row((tmp_path / "table2.md").read_text(), "Image crop.")[0] == "0.050 (0.837)"
+    assert not (tmp_path / "sim_to_real.md").exists() and "0.990" not in table1
+
+
+def test_two_jobs_of_one_role_are_refused(tmp_path):
+    after = block({"car": 0.5}, 0.5, 0.5)
+    sweep = sweep_of(tmp_path, ["car"], after, after)
+    write_job(sweep / "again", metrics(["car"], after, after, name="no_hull"))
+    with pytest.raises(SystemExit, match="two ablation jobs named no_hull"):
+        ablations.collect(sweep)
+
+
+def test_an_ablation_without_a_paper_row_gets_its_own_row(tmp_path):
+    after = block({"car": 0.5}, 0.5, 0.5)
+    sweep = sweep_of(tmp_path, ["car"], after, after)
+    write_job(sweep / "mine", metrics(["car"], block({"car": 0.25}, 0.25, 0.25), after, name="wide_rnet"))
+    ablations.tables(sweep)
+    assert table_row((sweep / "table1.md").read_text(), "wide_rnet") == ["0.250 (–)", "0.250 (–)"]
+
+
+def test_a_sweep_without_full_is_refused(tmp_path):
+    after = block({"car": 0.5}, 0.5, 0.5)
+    write_job(tmp_path / "job", metrics(["car"], after, after, name="no_hull"))
+    with pytest.raises(SystemExit, match="ablation=full"):
+        ablations.collect(tmp_path)
 
 
 def test_real_categories_are_the_trained_ones_the_tree_holds_in_training_order(tmp_path):
@@ -151,25 +215,110 @@ def test_real_categories_are_the_trained_ones_the_tree_holds_in_training_order(t
     assert ablations.real_categories(["couch"], tmp_path) == []
 
 
-def test_main_passes_the_derived_sim_to_real_categories(tmp_path, monkeypatch):
-    real = tmp_path / "real"
+def test_sim_to_real_gets_the_real_root_and_the_derived_categories(tmp_path, monkeypatch):
     for synset in ("02691156", "02958343", "03001627"):
         for d in ("ShapeNetRendering", "ShapeNetVox32"):
-            (real / d / synset).mkdir(parents=True)
-    commands = []
+            (tmp_path / d / synset).mkdir(parents=True)
+    monkeypatch.setattr(ablations, "REAL_R2N2", tmp_path)
+    assert ablations.evaluation_overrides("sim_to_real", list(PAPER_COLUMNS)) == [
+        f"test_data.root={tmp_path}", "test_data.categories=[car,airplane,chair]"]
+    assert ablations.evaluation_overrides("sim_to_real", ["couch"]) is None      # nothing to evaluate: skipped
+    assert ablations.evaluation_overrides("table2_images", ["couch"]) == []
 
-    def fake_run(args):
-        commands.append(args)
-        sweep = next((Path(a.split("=", 1)[1]) for a in args if a.startswith("hydra.sweep.dir=")), None)
-        if sweep is not None:
-            after = block(dict.fromkeys(PAPER_COLUMNS, 0.5), 0.5, 0.5)
-            sweep_of(sweep, list(PAPER_COLUMNS), after, after)
 
-    monkeypatch.setattr(ablations, "_run", fake_run)
-    monkeypatch.setattr(ablations, "REAL_R2N2", real)
-    monkeypatch.setattr(ablations, "tables", lambda sweep_dir: "")
-    monkeypatch.setenv("PSVH_OUTPUT_ROOT", str(tmp_path / "out"))
-    assert ablations.main([]) == 0
-    sim = commands[-1]
-    assert "data.categories=[car,airplane,chair]" in sim
-    assert "stage.coarse_ckpt=/c/final.ckpt" in sim
+@pytest.mark.parametrize("override", ["ablation=full", "+stage=eval", "hydra.sweep.dir=/x"])
+def test_overrides_that_the_sweep_declares_are_refused(override):
+    with pytest.raises(SystemExit, match="the sweep declares its jobs"):
+        ablations.main([override])
+
+
+# ------------------------------------------------------------------ the declared sweep (conf/sweep/)
+def sweep_jobs(conf_dir: Path, *overrides: str) -> list[list[str]]:
+    """The job overrides Hydra's basic sweeper makes of ``-m +sweep=ablations`` in ``conf_dir``."""
+    from hydra import compose, initialize_config_dir
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    with initialize_config_dir(config_dir=str(conf_dir), version_base="1.3"):
+        cfg = compose(config_name="config", overrides=["+sweep=ablations", *overrides], return_hydra_config=True)
+        params = [f"{k}={v}" for k, v in cfg.hydra.sweeper.params.items()]
+        parser = OverridesParser.create(config_loader=GlobalHydra.instance().config_loader())
+        [jobs] = BasicSweeper.split_arguments(parser.parse_overrides([*params, *overrides]), None)
+    return jobs
+
+
+def test_the_sweep_runs_every_ablation_file_and_a_new_one_is_one_file(tmp_path):
+    conf = shutil.copytree(CONF_DIR, tmp_path / "conf")
+    shutil.copy(conf / "ablation" / "no_hull.yaml", conf / "ablation" / "throwaway.yaml")
+    (conf / "ablation" / "throwaway.yaml").write_text(
+        (conf / "ablation" / "no_hull.yaml").read_text().replace("name: no_hull", "name: throwaway"))
+    jobs = sweep_jobs(conf)
+    files = sorted(p.stem for p in (conf / "ablation").glob("*.yaml"))
+    assert sorted(job[0] for job in jobs) == [f"ablation={f}" for f in files]
+    assert "ablation=throwaway" in [job[0] for job in jobs] and len(files) == len(ABLATIONS) + 1
+    assert sorted(job[0] for job in sweep_jobs(CONF_DIR)) == sorted(f"ablation={a}" for a in ABLATIONS)
+
+
+def test_every_sweep_job_composes_with_its_role(compose_psvh):
+    for name in ABLATIONS:
+        cfg = compose_psvh("+sweep=ablations", f"ablation={name}")
+        assert (cfg.stage.name, cfg.ablation.name, cfg.sweep_job) == ("finetune", name, "ablation")
+    assert ablations.evaluation_names() == ["sim_to_real", "table2_images"]
+    images = compose_psvh("+sweep/eval=table2_images")
+    assert (images.stage.name, images.ablation.name, images.sweep_job) == ("eval", "full", "table2_images")
+    assert images.data.test_background == "images" and not images.test_data
+    real = compose_psvh("+sweep/eval=sim_to_real", "test_data.root=/r", "test_data.categories=[car]")
+    assert (real.stage.name, real.ablation.name, real.sweep_job) == ("eval", "full", "sim_to_real")
+    assert dict(real.test_data) == {"root": "/r", "categories": ["car"], "test_split": "all", "background_prob": 0}
+
+
+# ------------------------------------------------------------------ one smoke sweep, end to end
+@pytest.fixture
+def in_process(monkeypatch):
+    """``ablations._run`` through Hydra in this process: the same ``python -m psvh.run`` arguments, without a
+    Python start (torch and Lightning imports) per launch, which the 2-core CI machine cannot afford."""
+    from hydra.core.hydra_config import HydraConfig
+
+    from psvh import run
+
+    launched = []
+
+    def run_here(args: list[str]) -> None:
+        launched.append(args)
+        monkeypatch.setattr(sys, "argv", [run.__file__, f"--config-path={CONF_DIR}", *args])
+        run.main()
+
+    monkeypatch.setattr(ablations, "_run", run_here)
+    yield launched
+    HydraConfig.instance().cfg = None  # no Hydra job context leaks into later tests
+
+
+def test_smoke_sweep_end_to_end(tmp_path, monkeypatch, in_process, tiny_overrides, real_r2n2_root):
+    """``make ablations`` on the tiny dataset (1 step per stage), narrowed to the two ablations that share one
+    chain (full, no_finetune: 3 stages to train, not 8; every ablation file is swept in
+    test_the_sweep_runs_every_ablation_file...): the declared jobs run, the tables are built from their run
+    folders, ``latest`` points at the sweep; sim-to-real evaluates the full chain on the real tree through
+    ``test_data``."""
+    monkeypatch.setenv("PSVH_OUTPUT_ROOT", str(tmp_path))
+    monkeypatch.setattr(ablations, "REAL_R2N2", real_r2n2_root)
+    quiet = [o for o in tiny_overrides if "callbacks" not in o and not o.startswith("trainer.limit_val")]
+    assert ablations.main([*quiet, "callbacks=none", "logger=none", "trainer.limit_val_batches=0",
+                           "training.checkpoint_every_n_steps=1000",
+                           "hydra.sweeper.params.ablation='full,no_finetune'"]) == 0
+    assert [args[0] for args in in_process] == ["-m", "+sweep/eval=sim_to_real", "+sweep/eval=table2_images"]
+    latest = tmp_path / "ablations" / "latest"
+    sweep = ablations.collect(latest)
+    assert sorted(sweep.ablations) == ["full", "no_finetune"]
+    assert sorted(sweep.evaluations) == ["sim_to_real", "table2_images"]
+    for name in ("table1", "table2", "table3", "sim_to_real"):
+        assert (latest / f"{name}.md").is_file() and (latest / f"{name}.csv").is_file()
+    assert (latest / "iou_before_after.png").is_file() and (latest / "gain_vs_pose.png").is_file()
+    table1 = (latest / "table1.md").read_text()
+    assert "| Refine. w/o end-to-end |" in table1 and "| Refine. w/o H |" not in table1
+    assert "Not in this sweep (rows left out): gt_hull, no_hull, no_prob_maps." in table1
+    full, real = sweep.ablations["full"], sweep.evaluations["sim_to_real"]
+    assert real["protocol"]["categories"] == ["car", "chair"]           # the tiny set's, both in the real tree
+    assert real["protocol"]["dataset_root"] != full["protocol"]["dataset_root"]
+    assert real["checkpoints"] == full["checkpoints"]                    # full's chain, found by its stage keys
+    assert sweep.evaluations["table2_images"]["checkpoints"] == full["checkpoints"]
