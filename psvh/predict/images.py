@@ -1,0 +1,133 @@
+"""Photos → network inputs: read, composite on white, crop to a square, resize to 128², and the K that goes with it.
+
+Any PIL-readable file (PNG, JPEG, ...); EXIF orientation is applied first, so ``bbox`` and ``focal`` refer to the
+image as a viewer shows it. RGBA / LA / palette-with-transparency images are composited on plain white, as the
+training renderings are; grey and 16-bit images become 3 equal channels. The square fed to the network is the
+largest centred square (or the ``bbox`` box, padded with white to a square around its centre), resized to
+128×128 (bicubic, antialiased). The camera assumption is stated in :mod:`psvh.predict`.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from PIL import Image, ImageOps
+
+from psvh.geometry import crop_intrinsics, intrinsics_matrix, r2n2_intrinsics, resize_intrinsics
+
+INPUT_SIZE = 128
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+
+
+class ImageError(ValueError):
+    """An input that cannot be used; the message names the file."""
+
+
+def training_intrinsics() -> torch.Tensor:
+    """K (3, 3) float64 of the 128² network input during training: R2N2 137² camera, centre-cropped by 4 px."""
+    return crop_intrinsics(r2n2_intrinsics(137, torch.float64), (137 - 128) // 2, (137 - 128) // 2)
+
+
+def to_rgb_on_white(image: Image.Image) -> Image.Image:
+    """Any PIL mode → RGB; transparency is composited on plain white (alpha 0 → (255, 255, 255))."""
+    if image.mode in ("I", "I;16", "I;16B", "I;16L", "F"):  # high-bit-depth grey: scale to 8 bit
+        a = np.asarray(image, dtype=np.float64)
+        peak = 65535.0 if image.mode.startswith("I;16") or a.max() > 255 else 255.0
+        image = Image.fromarray(np.clip(a / peak * 255.0 + 0.5, 0, 255).astype(np.uint8), "L")
+    if image.mode == "P" and "transparency" in image.info:
+        image = image.convert("RGBA")
+    if image.mode in ("RGBA", "LA", "PA", "La", "RGBa"):
+        rgba = image.convert("RGBA")
+        white = Image.new("RGBA", rgba.size, (255, 255, 255, 255))
+        return Image.alpha_composite(white, rgba).convert("RGB")
+    return image.convert("RGB")
+
+
+def square_box(width: int, height: int, bbox: tuple[int, int, int, int] | None) -> tuple[int, int, int]:
+    """Top-left ``(x0, y0)`` and side ``s`` of the square crop, in original pixels (may extend outside the
+    image only for a ``bbox`` ``(x0, y0, x1, y1)``, x1/y1 exclusive, which is padded symmetrically to a square)."""
+    if bbox is None:
+        s = min(width, height)
+        return (width - s) // 2, (height - s) // 2, s
+    x0, y0, x1, y1 = (int(v) for v in bbox)
+    if x1 <= x0 or y1 <= y0:
+        raise ImageError(f"--bbox {x0} {y0} {x1} {y1} is empty: expected x0 < x1 and y0 < y1")
+    if x1 <= 0 or y1 <= 0 or x0 >= width or y0 >= height:
+        raise ImageError(f"--bbox {x0} {y0} {x1} {y1} lies outside the {width}×{height} image")
+    w, h = x1 - x0, y1 - y0
+    s = max(w, h)
+    return x0 - (s - w) // 2, y0 - (s - h) // 2, s
+
+
+@dataclass
+class Prepared:
+    """A preprocessed input. image: (3, 128, 128) float32 RGB in [0, 1]; K: (3, 3) float32 intrinsics of that
+    128² image (pixels); crop_box: [x0, y0, x1, y1] of the square in original pixels; size: original (W, H);
+    bbox: the ``bbox`` given, or None."""
+
+    image: torch.Tensor
+    K: torch.Tensor
+    crop_box: list[int]
+    size: tuple[int, int]
+    bbox: list[int] | None = field(default=None)
+
+
+def _read_rgb(path: Path) -> Image.Image:
+    try:
+        with Image.open(path) as raw:
+            raw.load()
+            return to_rgb_on_white(ImageOps.exif_transpose(raw))
+    except (OSError, ValueError, SyntaxError, Image.DecompressionBombError) as exc:
+        reason = "no such file" if isinstance(exc, FileNotFoundError) else f"{type(exc).__name__}: {exc}"
+        raise ImageError(f"{path}: cannot read image ({reason})") from exc
+
+
+def load_image(path: str | os.PathLike, bbox: tuple[int, int, int, int] | None = None,
+               focal: float | None = None) -> Prepared:
+    """Read ``path``, composite on white, crop to a square and resize to 128². K: the training camera
+    (:func:`training_intrinsics`) without ``focal``; with it (pixels of the original image, principal point at
+    its centre) K follows the crop and the resize.
+
+    Raises :class:`ImageError` naming ``path`` when the file is missing, not an image or corrupt, or ``bbox``
+    does not fit it.
+    """
+    path = Path(path)
+    image = _read_rgb(path)
+    width, height = image.size
+    try:
+        x0, y0, s = square_box(width, height, bbox)
+    except ImageError as exc:
+        raise ImageError(f"{path}: {exc}") from None
+    if bbox is None:
+        square = image.crop((x0, y0, x0 + s, y0 + s))
+    else:  # only the box's pixels are kept; the rest of the square is white
+        square = Image.new("RGB", (s, s), (255, 255, 255))
+        bx0, by0, bx1, by1 = (max(int(bbox[0]), 0), max(int(bbox[1]), 0),
+                              min(int(bbox[2]), width), min(int(bbox[3]), height))
+        square.paste(image.crop((bx0, by0, bx1, by1)), (bx0 - x0, by0 - y0))
+    if s != INPUT_SIZE:
+        square = square.resize((INPUT_SIZE, INPUT_SIZE), Image.Resampling.BICUBIC, reducing_gap=None)
+    array = np.asarray(square, dtype=np.float32) / 255.0
+    if focal is None:
+        K = training_intrinsics()
+    else:
+        K = resize_intrinsics(crop_intrinsics(intrinsics_matrix(float(focal), width, height, dtype=torch.float64),
+                                              x0, y0), INPUT_SIZE / s)
+    return Prepared(torch.from_numpy(np.ascontiguousarray(array.transpose(2, 0, 1))), K.float(),
+                    [x0, y0, x0 + s, y0 + s], (width, height), None if bbox is None else [int(v) for v in bbox])
+
+
+def expand_inputs(items: list[str]) -> list[Path]:
+    """Files as given; a folder → its PNG/JPEG files (:data:`IMAGE_SUFFIXES`, any case), sorted."""
+    paths: list[Path] = []
+    for item in items:
+        p = Path(item)
+        if p.is_dir():
+            paths += sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_SUFFIXES and q.is_file())
+        else:
+            paths.append(p)
+    return paths

@@ -1,0 +1,172 @@
+"""Output files, one small writer each: ``write(name, prediction)`` per image, ``close()`` once at the end.
+
+Per image ``NAME`` in ``out_dir`` (every file written atomically, :mod:`psvh.io`):
+
+- :class:`ObjWriter`: ``NAME.obj``, the surface of ``probs`` at ``threshold`` (marching cubes, closed), unit grid;
+- :class:`BinvoxWriter`: ``NAME.binvox``, ``probs ≥ threshold``, header translate −0.5, scale 1 (the unit grid);
+- :class:`VoxelNpyWriter`: ``NAME_voxels.npy``, float32 (D, D, D) probabilities indexed [x, y, z];
+- :class:`SilhouettePngWriter`: ``NAME_silhouette.png``, S-Net's probability, 8-bit grey 128²;
+- :class:`PoseJsonWriter`: ``NAME_pose.json``, Euler angles (deg), 6-D pose, R, t (grid units), K, crop box;
+- :class:`RerunWriter`: ``predictions.rrd``, all images in one Rerun recording, renamed into place on close.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import warnings
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from psvh.data.binvox import write_binvox
+from psvh.io import atomic_write_bytes, atomic_write_text
+from psvh.predict.prediction import Prediction
+
+RRD_NAME = "predictions.rrd"
+
+
+def to_uint8(x: np.ndarray) -> np.ndarray:
+    """Values in [0, 1] (clipped) → uint8, rounded (as :func:`psvh.callbacks.rerun_entities.to_uint8`, which
+    cannot be imported without rerun-sdk)."""
+    return (np.clip(x, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+
+
+class Writer:
+    """One kind of output. ``write`` is called once per image, ``close`` once after the last (also on error)."""
+
+    def write(self, name: str, prediction: Prediction) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+
+class ObjWriter(Writer):
+    """``NAME.obj``: :meth:`Prediction.mesh` at ``threshold``; a one-line comment file, with a warning, when no
+    voxel reaches it."""
+
+    def __init__(self, out_dir: str | os.PathLike, threshold: float):
+        self.out_dir, self.threshold = Path(out_dir), threshold
+
+    def write(self, name: str, prediction: Prediction) -> None:
+        path, mesh = self.out_dir / f"{name}.obj", prediction.mesh(self.threshold)
+        if mesh is None:
+            warnings.warn(f"{prediction.source}: no voxel reaches p ≥ {self.threshold}; {name}.obj is an empty mesh",
+                          stacklevel=2)
+            atomic_write_text(path, f"# psvh: empty surface, no voxel with p >= {self.threshold}\n")
+        else:
+            atomic_write_text(path, mesh.export(file_type="obj"))
+
+
+class BinvoxWriter(Writer):
+    """``NAME.binvox``: occupancy ``probs ≥ threshold`` in the unit grid (translate −0.5, scale 1)."""
+
+    def __init__(self, out_dir: str | os.PathLike, threshold: float):
+        self.out_dir, self.threshold = Path(out_dir), threshold
+
+    def write(self, name: str, prediction: Prediction) -> None:
+        write_binvox(self.out_dir / f"{name}.binvox", prediction.occupied(self.threshold), (-0.5, -0.5, -0.5), 1.0)
+
+
+class VoxelNpyWriter(Writer):
+    """``NAME_voxels.npy``: the probabilities, float32 (D, D, D) [x, y, z]."""
+
+    def __init__(self, out_dir: str | os.PathLike):
+        self.out_dir = Path(out_dir)
+
+    def write(self, name: str, prediction: Prediction) -> None:
+        buffer = io.BytesIO()
+        np.save(buffer, prediction.probs.astype(np.float32))
+        atomic_write_bytes(self.out_dir / f"{name}_voxels.npy", buffer.getvalue())
+
+
+class SilhouettePngWriter(Writer):
+    """``NAME_silhouette.png``: S-Net's probability as 8-bit grey (p · 255, rounded), 128²."""
+
+    def __init__(self, out_dir: str | os.PathLike):
+        self.out_dir = Path(out_dir)
+
+    def write(self, name: str, prediction: Prediction) -> None:
+        buffer = io.BytesIO()
+        Image.fromarray(to_uint8(prediction.silhouette)).save(buffer, format="PNG")
+        atomic_write_bytes(self.out_dir / f"{name}_silhouette.png", buffer.getvalue())
+
+
+def pose_record(prediction: Prediction, threshold: float) -> dict:
+    """The contents of ``NAME_pose.json``: camera, crop and what ``threshold`` keeps, as plain JSON values."""
+    prep, pose = prediction.prep, prediction.pose
+    mesh = prediction.mesh(threshold)
+    return {"source": str(prediction.source), "euler_deg": [float(a) * 360.0 for a in pose[:3]],
+            "euler_convention": "R = Rz(θ3)·Rx(θ2)·Ry(θ1), camera x right, y down, z forward (psvh.geometry)",
+            "pose": [float(x) for x in pose], "R": prediction.R.tolist(), "t": prediction.t.tolist(),
+            "K": prep.K.tolist(), "crop_box": prep.crop_box, "bbox": prep.bbox, "image_size": list(prep.size),
+            "threshold": threshold, "occupied_voxels": int(prediction.occupied(threshold).sum()),
+            "faces": 0 if mesh is None else int(len(mesh.faces))}
+
+
+class PoseJsonWriter(Writer):
+    """``NAME_pose.json``: :func:`pose_record`, indented, UTF-8."""
+
+    def __init__(self, out_dir: str | os.PathLike, threshold: float):
+        self.out_dir, self.threshold = Path(out_dir), threshold
+
+    def write(self, name: str, prediction: Prediction) -> None:
+        text = json.dumps(pose_record(prediction, self.threshold), indent=2, ensure_ascii=False)
+        atomic_write_text(self.out_dir / f"{name}_pose.json", text)
+
+
+class RerunWriter(Writer):
+    """Per-image Rerun entities under ``predictions/<name>`` (frames as in :mod:`psvh.callbacks.rerun_logger`):
+    ``camera`` (grid ← camera transform + Pinhole) with ``image`` and ``silhouette``, ``voxels`` (probs ≥
+    threshold as Points3D), ``mesh`` (Mesh3D). Recorded into a temp file, renamed to ``path`` on :meth:`close`.
+    Raises ModuleNotFoundError (name ``rerun``) without rerun-sdk."""
+
+    def __init__(self, path: str | os.PathLike, threshold: float):
+        import rerun as rr  # imported here, not at module level: predict runs without rerun-sdk (no .rrd)
+
+        self.rr, self.path, self.threshold = rr, Path(path), threshold
+        self.tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
+        self.rec = rr.RecordingStream("psvh_predict")
+        self.rec.save(self.tmp)
+
+    def write(self, name: str, prediction: Prediction) -> None:
+        from psvh.callbacks.rerun_entities import SILHOUETTE_RGB, camera, grid_frame, silhouette_overlay, voxel_points
+
+        rr, rec, root = self.rr, self.rec, f"predictions/{name}"
+        image = prediction.prep.image.permute(1, 2, 0).numpy()  # (128, 128, 3) in [0, 1]
+        grid_frame(rec, root)
+        for part in camera(prediction.prep.K.numpy(), prediction.R, prediction.t, image.shape[1], image.shape[0]):
+            rec.log(f"{root}/camera", part, static=True)
+        rec.log(f"{root}/camera/image", rr.Image(to_uint8(image)), static=True)
+        overlay = silhouette_overlay(prediction.silhouette, SILHOUETTE_RGB["silhouette_pred"])
+        rec.log(f"{root}/camera/silhouette", rr.Image(overlay, draw_order=1.0), static=True)
+        rec.log(f"{root}/voxels", voxel_points(prediction.probs, self.threshold), static=True)
+        mesh = prediction.mesh(self.threshold)
+        if mesh is not None:
+            rec.log(f"{root}/mesh", rr.Mesh3D(vertex_positions=np.asarray(mesh.vertices, np.float32),
+                                              triangle_indices=np.asarray(mesh.faces, np.uint32),
+                                              vertex_normals=np.asarray(mesh.vertex_normals, np.float32)),
+                    static=True)
+
+    def close(self) -> None:
+        self.rec.flush()
+        self.rec.disconnect()  # writes the footer
+        os.replace(self.tmp, self.path)
+
+
+def default_writers(out_dir: str | os.PathLike, threshold: float) -> list[Writer]:
+    """The five per-image writers and, where rerun-sdk is installed, :class:`RerunWriter` into
+    ``out_dir/predictions.rrd`` (else a warning: a GPU node with torch alone still gets the reconstructions)."""
+    out_dir = Path(out_dir)
+    writers: list[Writer] = [ObjWriter(out_dir, threshold), BinvoxWriter(out_dir, threshold), VoxelNpyWriter(out_dir),
+                             SilhouettePngWriter(out_dir), PoseJsonWriter(out_dir, threshold)]
+    try:
+        writers.append(RerunWriter(out_dir / RRD_NAME, threshold))
+    except ModuleNotFoundError as exc:
+        if (exc.name or "").split(".")[0] != "rerun":
+            raise
+        warnings.warn("rerun-sdk is not installed: no predictions.rrd (pip install rerun-sdk for it)", stacklevel=3)
+    return writers
