@@ -3,7 +3,6 @@ one way tools (bench, the net summary, the GPU check, tests) read config, never 
 
 from __future__ import annotations
 
-import tempfile
 from pathlib import Path
 
 CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
@@ -13,13 +12,22 @@ def compose_config(*overrides: str, output_root: str | Path | None = None):
     """The composed, unresolved config (an omegaconf ``DictConfig``) for ``overrides``.
 
     ``paths.output_dir`` interpolates ``${hydra:runtime.output_dir}``, which exists only inside a Hydra app, so it
-    is set here (under ``output_root``, a temporary folder when None).
+    is set here, to ``<output root>/run``; ``output_root`` replaces ``paths.output_root`` (None keeps the
+    configured one). Composing writes nothing.
     """
     from hydra import compose, initialize_config_dir
 
     import psvh  # noqa: F401  registers psvh's resolvers
 
-    root = Path(output_root) if output_root is not None else Path(tempfile.gettempdir()) / "psvh-compose"
-    paths = [f"paths.output_root={root}", f"paths.output_dir={root / 'run'}"]
+    paths = ["paths.output_dir=${paths.output_root}/run"]
+    if output_root is not None:
+        paths.append(f"paths.output_root={Path(output_root)}")
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         return compose("config", overrides=[*paths, *overrides])
+
+
+def output_root() -> Path:
+    """Where runs, stage checkpoints, sweeps and predictions go: the config's ``paths.output_root`` (the one
+    setting; its default is ``$PSVH_OUTPUT_ROOT``, else ``outputs`` in the launch folder), for the CLIs that are
+    not Hydra apps (``psvh.predict``, ``psvh.ablations``, ``psvh.run``'s pre-flight check)."""
+    return Path(compose_config().paths.output_root)

@@ -154,16 +154,11 @@ SCHEMAS = {"ablation": AblationConfig, "stage": StageConfig, "eval_stage": EvalS
 
 
 def register() -> None:
-    """Store the schemas as ``schema/<name>`` in Hydra's ConfigStore (the YAML files' defaults name them), and
-    let ``torch.load(weights_only=True)`` read checkpoints whose stored config holds the choice Enums."""
+    """Store the schemas as ``schema/<name>`` in Hydra's ConfigStore (the YAML files' defaults name them).
+    Checkpoints store the config with the choices as plain strings (``enum_to_str``), never these Enums."""
     cs = ConfigStore.instance()
     for name, node in SCHEMAS.items():
         cs.store(group="schema", name=name, node=node)
-    try:
-        from torch.serialization import add_safe_globals
-    except ImportError:  # torch < 2.4 loads any pickle
-        return
-    add_safe_globals([HullSource, HullSampling, PoseGrad])
 
 
 # ------------------------------------------------------------------------------------------- the chain

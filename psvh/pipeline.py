@@ -129,12 +129,13 @@ def build_module(cfg: DictConfig, stage: str, categories: list[str], refine: boo
     ``stage="eval"``: the evaluation module (``refine``: evaluate V⁺, else V, S and the pose only)."""
     L.seed_everything(cfg.seed + seed_offset(cfg, stage), workers=True, verbose=False)
     common = dict(model=build_model(cfg.model, cfg.hull), categories=categories, test_hull=cfg.ablation.test_hull,
-                  run_config=OmegaConf.to_container(cfg, resolve=True),
+                  run_config=OmegaConf.to_container(cfg, resolve=True, enum_to_str=True),  # plain data to pickle
                   stage_key=stage_key(cfg, stage) if is_trained(cfg, stage) else None)
-    if stage == "eval":
+    if not is_trained(cfg, stage):
         from psvh.stages import ReconstructionModule
 
         return ReconstructionModule(**common, refine=refine)
+    common["stage_name"] = stage
     # partial: the model and the stored config are passed as they are (instantiate would recurse into them)
     return instantiate(cfg.training[stage].module, _partial_=True)(**common)
 
@@ -147,19 +148,18 @@ def load_weights(module: L.LightningModule, path: Path, cfg: DictConfig) -> None
     except CheckpointError as exc:
         raise ConfigError(str(exc)) from exc
     saved = ckpt.get("psvh", {}).get("config", {})
+    # a coarse checkpoint's R-Net is untrained (and may have another input width): take only what it trained
+    trained = nets_trained_by(cfg, ckpt.get("psvh", {}).get("stage"))
     want_preset, want_inputs = cfg.model.preset, int(cfg.ablation.rnet_inputs)
     have_preset = saved.get("model", {}).get("preset")
     have_inputs = saved.get("ablation", {}).get("rnet_inputs")
     if have_preset is not None and have_preset != want_preset:
         raise ConfigError(f"{path} was trained with model={have_preset}, but this run asks for model={want_preset}; "
                           f"add model={have_preset} or evaluate a {want_preset} checkpoint")
-    if have_inputs is not None and have_inputs != want_inputs and \
-            ckpt.get("psvh", {}).get("stage") in ("refine", "finetune"):
+    if have_inputs is not None and have_inputs != want_inputs and "rnet" in trained:
         raise ConfigError(f"{path} has an R-Net with {have_inputs} input maps (ablation="
                           f"{saved['ablation']['name']}), but ablation={cfg.ablation.name} needs {want_inputs}; "
                           f"add ablation={saved['ablation']['name']}")
-    # a coarse checkpoint's R-Net is untrained (and may have another input width): take only what it trained
-    trained = nets_trained_by(cfg, ckpt.get("psvh", {}).get("stage"))
     try:
         load_trained_nets(module.model, ckpt["state_dict"], trained, where=path)
     except CheckpointError as exc:
@@ -219,7 +219,7 @@ def _run_stage_locked(cfg: DictConfig, stage: str, datamodule, upstream: Path | 
 
 def evaluate(cfg: DictConfig, stage: str, checkpoint: Path, datamodule, quiet: bool = False) -> dict:
     """Test-split metrics of ``checkpoint`` evaluated as ``stage`` (R-Net used unless it is the coarse one)."""
-    module = build_module(cfg, "eval", datamodule.category_names, refine=stage != "coarse")
+    module = build_module(cfg, "eval", datamodule.category_names, refine="rnet" in nets_trained_by(cfg, stage))
     load_weights(module, checkpoint, cfg)
     trainer = build_trainer(cfg, "eval", Path(cfg.paths.output_dir), quiet=quiet)
     trainer.test(module, datamodule=datamodule, verbose=False)
@@ -297,13 +297,16 @@ def evaluation_datamodule(cfg: DictConfig, datamodule):
 def run_pipeline(cfg: DictConfig) -> dict:
     """``+stage=X``: train the missing stages of X's chain, then evaluate the last one → metrics.json."""
     started = time.perf_counter()
+    missing = sorted(OmegaConf.missing_keys(cfg))  # `???` in the config: settings only the user can give
+    if missing:
+        hint = (" (data.root: the folder holding ShapeNetRendering/ and ShapeNetVox32/, or use data=synthetic)"
+                if "data.root" in missing else "")
+        raise ConfigError(f"required setting(s) missing: {', '.join(missing)}; add them on the command line, e.g. "
+                          f"{missing[0]}=...{hint}")
     out_dir = Path(cfg.paths.output_dir)
     if is_rank_zero():
         out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
-    if cfg.data.root is None:
-        raise ConfigError("data.root is not set: add data.root=/path/to/R2N2 (the folder holding "
-                          "ShapeNetRendering/ and ShapeNetVox32/), or use data=synthetic")
     datamodule = prepared_datamodule(cfg.data)
     chain = stage_chain(cfg)
     checkpoints: dict[str, Path] = {}
@@ -314,7 +317,7 @@ def run_pipeline(cfg: DictConfig) -> dict:
         if not target.is_file():
             raise ConfigError(f"stage.ckpt={target} does not exist; give the path of a .ckpt file")
         saved_stage = torch.load(target, map_location="cpu", weights_only=False).get("psvh", {}).get("stage")
-        last_stage = saved_stage or "finetune"
+        last_stage = saved_stage or cfg.stage.follows  # eval follows the last stage of the chain
         checkpoints[last_stage] = target
         if cfg.stage.get("coarse_ckpt"):
             checkpoints.setdefault("coarse", Path(cfg.stage.coarse_ckpt))

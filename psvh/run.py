@@ -13,7 +13,7 @@ import os
 import sys
 
 import hydra
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 log = logging.getLogger("psvh")
 
@@ -45,11 +45,6 @@ def main(cfg: DictConfig) -> float | None:
     if "stage" not in cfg:
         log.error("no stage chosen: add +stage=coarse, +stage=refine, +stage=finetune or +stage=eval")
         sys.exit(2)
-    missing = sorted(OmegaConf.missing_keys(cfg))
-    if missing:
-        log.error("required setting(s) missing: %s; add them on the command line, e.g. %s=...",
-                  ", ".join(missing), missing[0])
-        sys.exit(1)
     try:
         with this_job_only():
             metrics = run_pipeline(cfg)
@@ -106,7 +101,9 @@ def preflight(argv: list[str]) -> None:
     import tempfile
     from pathlib import Path
 
-    root = os.environ.get("PSVH_OUTPUT_ROOT", "outputs")
+    from psvh.compose import output_root
+
+    root = str(output_root())
     for arg in argv:
         if arg.startswith(("paths.output_root=", "hydra.run.dir=", "hydra.sweep.dir=")):
             root = arg.split("=", 1)[1]

@@ -62,8 +62,8 @@ def test_r2n2_needs_a_root(compose_psvh):
     from psvh.pipeline import ConfigError, run_pipeline
 
     cfg = compose_psvh("data=r2n2")
-    assert cfg.data.generate.enabled is False and cfg.data.root is None
-    with pytest.raises(ConfigError, match="data.root is not set"):
+    assert cfg.data.generate.enabled is False and OmegaConf.is_missing(cfg.data, "root")
+    with pytest.raises(ConfigError, match="missing: data.root; add them on the command line"):
         run_pipeline(cfg)
 
 

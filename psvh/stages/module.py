@@ -30,14 +30,18 @@ class ReconstructionModule(L.LightningModule):
         refine: evaluate V⁺ (R-Net); False evaluates V-, S- and P-Net only (a coarse checkpoint).
         run_config: the resolved config stored in every checkpoint (:meth:`on_save_checkpoint`).
         stage_key: the stage's config key (:func:`psvh.pipeline.stage_key`), stored beside it.
+        stage_name: the stage (``conf/stage/<name>.yaml``) this module trains, stored in its checkpoints;
+            None: the class's own (a stage file may reuse another stage's class).
     """
 
     stage_name = "eval"
 
     def __init__(self, model: PSVHModel, categories: Sequence[str], test_hull: HullSource = "predicted",
                  thresholds: Sequence[float] = DEFAULT_VOXEL_THRESHOLDS, refine: bool = True,
-                 run_config: dict | None = None, stage_key: str | None = None):
+                 run_config: dict | None = None, stage_key: str | None = None, stage_name: str | None = None):
         super().__init__()
+        if stage_name is not None:
+            self.stage_name = stage_name
         self.model = model
         self.categories = list(categories)
         self.test_hull = test_hull
