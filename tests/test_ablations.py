@@ -14,9 +14,7 @@ import pytest
 import yaml
 
 from psvh import ablations
-from psvh.ablations import PAPER_COLUMNS, ROW_SOURCE
-
-from .conftest import CONF_DIR
+from psvh.ablations import CONF_DIR, PAPER_COLUMNS, ROW_SOURCE
 
 ABLATIONS = tuple(dict.fromkeys(a for a, _ in ROW_SOURCE.values()))   # the paper's rows' ablations
 
