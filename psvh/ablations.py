@@ -38,9 +38,9 @@ from pathlib import Path
 
 import yaml
 
+from psvh.compose import CONF_DIR, output_root
 from psvh.io import atomic_write_text
 
-CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
 PAPER_COLUMNS = ("car", "airplane", "chair", "couch")  # the order of the paper's tuples below (then the mean)
 PAPER_TABLE1 = {  # paper Table 1 (shape IoU at 0.4)
     "Before Refine.": (0.819, 0.537, 0.499, 0.667, 0.631),
@@ -346,8 +346,7 @@ def main(argv: list[str] | None = None) -> int:
     if declared:
         raise SystemExit(f"{declared}: the sweep declares its jobs (conf/sweep/); pass only overrides shared by "
                          "every job, e.g. experiment=smoke or seed=1")
-    output_root = Path(os.environ.get("PSVH_OUTPUT_ROOT", "outputs"))
-    sweep_dir = (output_root / "ablations" / time.strftime("%Y-%m-%d_%H-%M-%S")).resolve()
+    sweep_dir = (output_root() / "ablations" / time.strftime("%Y-%m-%d_%H-%M-%S")).resolve()
     started = time.perf_counter()
     # hydra.sweeper.* (e.g. hydra.sweeper.params.ablation='full,no_hull') narrows the ablation sweep only
     shared = [o for o in overrides if not o.startswith("hydra.sweeper.")]
