@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 import shutil
 import sys
 from pathlib import Path
@@ -287,9 +288,15 @@ def in_process(monkeypatch):
         monkeypatch.setattr(sys, "argv", [run.__file__, f"--config-path={CONF_DIR}", *args])
         run.main()
 
+    root = logging.getLogger()
+    handlers, level = list(root.handlers), root.level
     monkeypatch.setattr(ablations, "_run", run_here)
     yield launched
-    HydraConfig.instance().cfg = None  # no Hydra job context leaks into later tests
+    HydraConfig.instance().cfg = None  # neither Hydra's job context nor its job logging leaks into later tests
+    for handler in root.handlers:
+        if handler not in handlers:
+            handler.close()
+    root.handlers[:], root.level = handlers, level
 
 
 def test_smoke_sweep_end_to_end(tmp_path, monkeypatch, in_process, tiny_overrides, real_r2n2_root):
