@@ -138,7 +138,8 @@ def test_schema_options_stay_out_of_the_groups_users_choose_from():
 
 def test_choices_are_their_strings():
     """What the stage keys and the code written for plain strings rely on: an Enum choice compares, hashes,
-    formats and serialises (JSON, YAML, torch.save with weights_only) as its value."""
+    formats and serialises (JSON, YAML) as its value; checkpoints store the config as the pipeline converts it
+    (``enum_to_str``), plain strings that ``torch.load(weights_only=True)`` reads."""
     import torch
 
     for choice in (*HullSource, *HullSampling, *PoseGrad):
@@ -146,10 +147,12 @@ def test_choices_are_their_strings():
         assert str(choice) == f"{choice}" == choice.value and json.dumps(choice) == json.dumps(choice.value)
     assert {"gt": 1}[HullSource.gt] == 1
     assert OmegaConf.to_yaml(_compose().ablation).count("test_hull: predicted") == 1
+    stored = OmegaConf.to_container(_compose(), resolve=True, enum_to_str=True)  # as psvh.pipeline.build_module
+    assert type(stored["ablation"]["test_hull"]) is str and type(stored["hull"]["sampling"]) is str
     buffer = io.BytesIO()
-    torch.save({"test_hull": HullSource.gt}, buffer)
+    torch.save({"config": stored}, buffer)
     buffer.seek(0)
-    assert torch.load(buffer, weights_only=True) == {"test_hull": "gt"}
+    assert torch.load(buffer, weights_only=True)["config"]["ablation"]["test_hull"] == "predicted"
 
 
 # ------------------------------------------------------------------ the chain, from config
