@@ -26,7 +26,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from psvh.coordination import is_leader as is_rank_zero  # the one process that writes files
 from psvh.coordination import stage_lock
 from psvh.io import atomic_write_text as _atomic_write_text
-from psvh.config import ConfigError, is_trained, seed_offset, stage_chain, upstream_of
+from psvh.config import ConfigError, is_trained, seed_offset, stage_chain, stage_definitions, upstream_of
 from psvh.model import CheckpointError, build_model, load_trained_nets, nets_trained_by, read_checkpoint
 
 log = logging.getLogger("psvh")
@@ -135,7 +135,7 @@ def build_module(cfg: DictConfig, stage: str, categories: list[str], refine: boo
         from psvh.stages import ReconstructionModule
 
         return ReconstructionModule(**common, refine=refine)
-    common["stage_name"] = stage
+    common.update(stage_name=stage, trains=list(stage_definitions(cfg)[stage].trains))
     # partial: the model and the stored config are passed as they are (instantiate would recurse into them)
     return instantiate(cfg.training[stage].module, _partial_=True)(**common)
 

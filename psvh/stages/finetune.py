@@ -3,28 +3,25 @@ errors of S-Net and P-Net and they receive gradients from the refined shape."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 
-from psvh.stages.losses import angle_bin_ce, occupancy_bce, pose_l1
 from psvh.model import HullSource
-from psvh.stages.module import ReconstructionModule
-from psvh.stages.optim import adam_per_net
+from psvh.stages.losses import angle_bin_ce, occupancy_bce, pose_l1
+from psvh.stages.training import TrainingStage
 
 
-class FinetuneStage(ReconstructionModule):
-    """Args: lr/milestones per net, gamma, train_hull (``predicted``; ``gt`` for the gt_hull ablation),
+class FinetuneStage(TrainingStage):
+    """Args (besides :class:`TrainingStage`'s): train_hull (``predicted``; ``gt`` for the gt_hull ablation),
     aux_weight (weight of the V and S losses beside V⁺'s), pose_weight (weight of eq. 2, 0 = none),
-    pose_weights α, β, γ."""
+    pose_weights α, β, γ, angle_ce_weight (P-Net's angle bins, times pose_weight)."""
 
     stage_name = "finetune"
 
-    def __init__(self, *args, lr: Mapping[str, float], milestones: Mapping[str, Sequence[int]] | None = None,
-                 gamma: float = 0.1, train_hull: HullSource = "predicted", aux_weight: float = 0.1,
+    def __init__(self, *args, train_hull: HullSource = "predicted", aux_weight: float = 0.1,
                  pose_weight: float = 0.1, pose_weights: Sequence[float] = (1.0, 0.01, 0.2),
                  angle_ce_weight: float = 0.1, **kwargs):
         super().__init__(*args, **kwargs)
-        self.angle_ce_weight = angle_ce_weight
-        self.lr, self.milestones, self.gamma, self.train_hull = dict(lr), dict(milestones or {}), gamma, train_hull
+        self.train_hull, self.angle_ce_weight = train_hull, angle_ce_weight
         self.aux_weight, self.pose_weight, self.pose_weights = aux_weight, pose_weight, tuple(pose_weights)
 
     def training_step(self, batch: dict, batch_idx: int):
@@ -42,8 +39,3 @@ class FinetuneStage(ReconstructionModule):
         self.check_finite(losses)
         self.log_losses(losses)
         return losses["loss"]
-
-    def configure_optimizers(self):
-        m = self.model
-        nets = {"vnet": m.vnet, "snet": m.snet, "pnet": m.pnet, "rnet": m.rnet}
-        return adam_per_net(nets, self.lr, self.milestones, self.gamma)

@@ -122,33 +122,7 @@ class ReconstructionModule(L.LightningModule):
                        zip(batch["category"], batch["model_index"], batch["view"])]
         return vis
 
-    # ----------------------------------------------------------------------------- helpers
-    def check_finite(self, losses: dict[str, Tensor]) -> None:
-        """Stop with the stage, step and loss term named when a loss is not finite (never checkpoint NaN).
-
-        One device sync per step for all terms. Under DDP the count of non-finite terms is summed over the
-        ranks, so every rank stops together (a rank that raised alone would leave the others waiting in the
-        next collective until the NCCL timeout)."""
-        values = torch.stack([v.detach().float().reshape(()) for v in losses.values()])
-        bad = (~torch.isfinite(values)).sum()
-        trainer = self._trainer
-        if trainer is not None and trainer.world_size > 1:
-            local_bad = bad.clone()
-            bad = trainer.strategy.reduce(bad, reduce_op="sum")
-            if not bool(local_bad) and bool(bad):
-                raise FloatingPointError(f"stage '{self.stage_name}': a loss was not finite on another rank at "
-                                         f"step {self.global_step}; see that rank's message")
-        if bool(bad):
-            name, value = next((n, v) for n, v in zip(losses, values) if not torch.isfinite(v))
-            where = f" on rank {trainer.global_rank}" if trainer is not None and trainer.world_size > 1 else ""
-            raise FloatingPointError(
-                f"stage '{self.stage_name}': loss term '{name}' is {float(value)} at step {self.global_step}{where}; "
-                "lower the learning rate (training.<stage>.module.lr) or check the data")
-
-    def log_losses(self, losses: dict[str, Tensor]) -> None:
-        self.log_dict({f"train/{k}": v.detach() for k, v in losses.items()}, prog_bar=False)
-        self.log("loss", losses["loss"].detach(), prog_bar=True)
-
+    # ----------------------------------------------------------------------------- checkpoints
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         """Every checkpoint carries the resolved config that produced it and its stage."""
         checkpoint["psvh"] = {"stage": self.stage_name, "key": self.stage_key, "config": self.run_config}

@@ -3,31 +3,22 @@ GT pose through the PSVH layer), so it learns to refine with an error-free hull.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-
 import torch
 
-from psvh.stages.losses import occupancy_bce
 from psvh.model import HullSource
-from psvh.stages.module import ReconstructionModule
-from psvh.stages.optim import adam_per_net
+from psvh.stages.losses import occupancy_bce
+from psvh.stages.training import TrainingStage
 
 
-class RefineStage(ReconstructionModule):
-    """Args: lr/milestones for ``rnet``, gamma, train_hull (``gt`` in the paper; ``none`` for no_hull)."""
+class RefineStage(TrainingStage):
+    """Args (besides :class:`TrainingStage`'s): train_hull (``gt`` in the paper; ``none`` for no_hull)."""
 
     stage_name = "refine"
+    default_trains = ("rnet",)
 
-    def __init__(self, *args, lr: Mapping[str, float], milestones: Mapping[str, Sequence[int]] | None = None,
-                 gamma: float = 0.1, train_hull: HullSource = "gt", **kwargs):
+    def __init__(self, *args, train_hull: HullSource = "gt", **kwargs):
         super().__init__(*args, **kwargs)
-        self.lr, self.milestones, self.gamma, self.train_hull = dict(lr), dict(milestones or {}), gamma, train_hull
-        for net in (self.model.vnet, self.model.snet, self.model.pnet):
-            net.requires_grad_(False)
-
-    def on_train_epoch_start(self) -> None:
-        for net in (self.model.vnet, self.model.snet, self.model.pnet):  # frozen nets stay in eval mode
-            net.eval()
+        self.train_hull = train_hull
 
     def training_step(self, batch: dict, batch_idx: int):
         model = self.model
@@ -42,6 +33,3 @@ class RefineStage(ReconstructionModule):
         self.check_finite(losses)
         self.log_losses(losses)
         return losses["loss"]
-
-    def configure_optimizers(self):
-        return adam_per_net({"rnet": self.model.rnet}, self.lr, self.milestones, self.gamma)
