@@ -1,7 +1,8 @@
 """The pipeline behind ``python -m psvh.run``: stage chain, config-keyed checkpoints, resume, evaluation.
 
 Each stage's checkpoint lives in ``paths.stages_dir/<stage>-<key>/`` where ``key`` hashes exactly the config
-that produced it (data, nets, hull, schedule, seed, and the upstream stage's key). A sweep over ablations
+that produced it (:mod:`psvh.stage_keys`: data, nets, hull, schedule, seed, and the upstream stage's key); the
+chain itself is read from the stage files (:mod:`psvh.config`). A sweep over ablations
 therefore trains ``coarse`` once, and ``refine`` once per distinct R-Net input. A stage folder holds
 ``last.ckpt`` (every ``training.checkpoint_every_n_steps``; resumed from when present), ``final.ckpt`` (the
 stage is done) and ``config.yaml``; every checkpoint also carries the resolved config.
@@ -9,7 +10,6 @@ stage is done) and ``config.yaml``; every checkpoint also carries the resolved c
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import os
@@ -21,13 +21,14 @@ import torch
 from hydra.utils import instantiate
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.plugins.io import TorchCheckpointIO
-from omegaconf import DictConfig, ListConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf
 
 from psvh.coordination import is_leader as is_rank_zero  # the one process that writes files
 from psvh.coordination import stage_lock
 from psvh.io import atomic_write_text as _atomic_write_text
-from psvh.config import ConfigError, is_trained, seed_offset, stage_chain, stage_definitions, upstream_of
+from psvh.config import ConfigError, is_trained, seed_offset, stage_chain, stage_definitions
 from psvh.model import CheckpointError, build_model, load_trained_nets, nets_trained_by, read_checkpoint
+from psvh.stage_keys import RESULTS_LAYOUT, digest, stage_dir, stage_key  # noqa: F401  (re-exported)
 
 log = logging.getLogger("psvh")
 
@@ -58,69 +59,6 @@ class AtomicCheckpointIO(TorchCheckpointIO):
         """Always onto the CPU (as Lightning's default does): each rank's optimizer state then follows its
         own parameters' device when loaded, instead of landing on the device it was saved from."""
         return super().load_checkpoint(path, map_location="cpu", weights_only=weights_only)
-
-
-# ------------------------------------------------------------------------------------------- keys
-# What the train loader feeds beyond cfg.data, so a change there never reuses old checkpoints. 2: augmentation
-# varies per epoch (EpochShuffleSampler), train and test background photos are disjoint pools.
-TRAINING_DATA_VERSION = 2
-# Layout of the evaluation results cached beside checkpoints. 2: both means (mean, sample_mean) everywhere.
-RESULTS_LAYOUT = 2
-
-
-def _digest(obj) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:10]
-
-
-def _data_identity(cfg: DictConfig) -> dict:
-    """The data settings that change what a stage learns (not loader workers or test-time options)."""
-    data = OmegaConf.to_container(cfg.data, resolve=True)
-    for k in ("num_workers", "eval_batch_size", "test_background", "test_split", "cache_dir"):
-        data.pop(k, None)
-    if data.get("splits") == "protocol":  # the default, as before the option existed: keys stay valid
-        data.pop("splits")
-    for k in ("synsets", "split_file"):  # unset (the default): left out
-        if data.get(k) is None:
-            data.pop(k, None)
-    data["training_data_version"] = TRAINING_DATA_VERSION
-    data["root"] = str(Path(data["root"]).resolve())
-    return data
-
-
-def _world_size(cfg: DictConfig) -> int | str:
-    """Processes that train together (devices × nodes): each takes ``data.batch_size`` per step, so the
-    world size changes the weights. Devices chosen at run time (``"auto"``, ``-1``) stay as written."""
-    devices, nodes = cfg.trainer.get("devices", 1), int(cfg.trainer.get("num_nodes", 1))
-    if isinstance(devices, str) and devices.isdigit():
-        devices = int(devices)
-    if isinstance(devices, int) and devices > 0:
-        return devices * nodes
-    if isinstance(devices, (list, tuple, ListConfig)):
-        return len(devices) * nodes
-    return f"{devices}x{nodes}"
-
-
-def stage_key(cfg: DictConfig, stage: str) -> str:
-    """Hash of everything that determines ``stage``'s weights: data (including what the train loader feeds,
-    :data:`TRAINING_DATA_VERSION`), nets, hull, schedule, seed, the Trainer's precision (bf16 and float32 runs
-    never share a checkpoint), the world size when it is not 1, and the upstream stage's key."""
-    model = OmegaConf.to_container(cfg.model, resolve=True)
-    parts = {"stage": stage, "seed": cfg.seed, "precision": str(cfg.trainer.precision),
-             "training": OmegaConf.to_container(cfg.training[stage], resolve=True)}
-    world_size = _world_size(cfg)
-    if world_size != 1:
-        parts["world_size"] = world_size
-    if stage == "coarse":
-        parts.update(data=_data_identity(cfg), nets={k: model[k] for k in ("vnet", "snet", "pnet")})
-    else:
-        upstream = upstream_of(cfg, stage)
-        parts.update(upstream=stage_key(cfg, upstream), rnet=model["rnet"],
-                     hull=OmegaConf.to_container(cfg.hull, resolve=True))
-    return _digest(parts)
-
-
-def stage_dir(cfg: DictConfig, stage: str) -> Path:
-    return Path(cfg.paths.stages_dir).resolve() / f"{stage}-{stage_key(cfg, stage)}"
 
 
 # ------------------------------------------------------------------------------------------- building
@@ -231,7 +169,7 @@ def evaluate(cfg: DictConfig, stage: str, checkpoint: Path, datamodule, quiet: b
 def coarse_reference(cfg: DictConfig, checkpoint: Path, datamodule) -> dict:
     """Stage-1 V on the test split ("Before refine"), cached beside the coarse checkpoint per protocol."""
     protocol = datamodule.protocol()
-    cache = checkpoint.parent / f"test-{_digest({'protocol': protocol, 'layout': RESULTS_LAYOUT})}.json"
+    cache = checkpoint.parent / f"test-{digest({'protocol': protocol, 'layout': RESULTS_LAYOUT})}.json"
     if cache.is_file():
         return json.loads(cache.read_text())
     results = evaluate(cfg, "coarse", checkpoint, datamodule, quiet=True)
@@ -311,8 +249,7 @@ def run_pipeline(cfg: DictConfig) -> dict:
     chain = stage_chain(cfg)
     checkpoints: dict[str, Path] = {}
     upstream = None
-    explicit = cfg.stage.name == "eval" and cfg.stage.get("ckpt")
-    if explicit:
+    if cfg.stage.name == "eval" and cfg.stage.get("ckpt"):  # a given checkpoint: evaluated, nothing trained
         target = Path(cfg.stage.ckpt)
         if not target.is_file():
             raise ConfigError(f"stage.ckpt={target} does not exist; give the path of a .ckpt file")
@@ -344,7 +281,7 @@ def run_pipeline(cfg: DictConfig) -> dict:
 def cached_evaluation(cfg: DictConfig, stage: str, checkpoint: Path, datamodule, out_dir: Path) -> dict:
     """Test metrics of a checkpoint, cached beside it per (protocol, test hull): a rerun sweep skips
     finished jobs. Writes per_sample.csv into ``out_dir``."""
-    key = _digest({"protocol": datamodule.protocol(), "test_hull": cfg.ablation.test_hull, "stage": stage,
+    key = digest({"protocol": datamodule.protocol(), "test_hull": cfg.ablation.test_hull, "stage": stage,
                    "layout": RESULTS_LAYOUT,
                    "hull": OmegaConf.to_container(cfg.hull, resolve=True)})
     cache, rows = checkpoint.parent / f"eval-{key}.json", checkpoint.parent / f"eval-{key}.csv"

@@ -281,8 +281,8 @@ def test_precision_enters_every_stage_key(chain):
 def test_training_data_version_enters_every_stage_key(chain, monkeypatch):
     """What the train loader feeds beyond cfg.data (per-epoch augmentation, held-out test photos) is versioned:
     checkpoints trained by an older loader are never reused."""
-    import psvh.pipeline
+    import psvh.stage_keys
 
     before = {s: stage_key(chain.cfg, s) for s in CHAIN}
-    monkeypatch.setattr(psvh.pipeline, "TRAINING_DATA_VERSION", psvh.pipeline.TRAINING_DATA_VERSION + 1)
+    monkeypatch.setattr(psvh.stage_keys, "TRAINING_DATA_VERSION", psvh.stage_keys.TRAINING_DATA_VERSION + 1)
     assert all(stage_key(chain.cfg, s) != before[s] for s in CHAIN)
