@@ -8,6 +8,7 @@ import csv
 import json
 import logging
 import shutil
+import subprocess
 import sys
 from pathlib import Path
 
@@ -15,7 +16,7 @@ import pytest
 import yaml
 
 from psvh import ablations
-from psvh.ablations import CONF_DIR, PAPER_COLUMNS, ROW_SOURCE
+from psvh.ablations import CONF_DIR, PAPER_COLUMNS, ROW_SOURCE, driver
 
 ABLATIONS = tuple(dict.fromkeys(a for a, _ in ROW_SOURCE.values()))   # the paper's rows' ablations
 
@@ -218,7 +219,7 @@ def test_sim_to_real_gets_the_real_root_and_the_derived_categories(tmp_path, mon
     for synset in ("02691156", "02958343", "03001627"):
         for d in ("ShapeNetRendering", "ShapeNetVox32"):
             (tmp_path / d / synset).mkdir(parents=True)
-    monkeypatch.setattr(ablations, "REAL_R2N2", tmp_path)
+    monkeypatch.setattr(driver, "REAL_R2N2", tmp_path)
     assert ablations.evaluation_overrides("sim_to_real", list(PAPER_COLUMNS)) == [
         f"test_data.root={tmp_path}", "test_data.categories=[car,airplane,chair]"]
     assert ablations.evaluation_overrides("sim_to_real", ["couch"]) is None      # nothing to evaluate: skipped
@@ -229,6 +230,14 @@ def test_sim_to_real_gets_the_real_root_and_the_derived_categories(tmp_path, mon
 def test_overrides_that_the_sweep_declares_are_refused(override):
     with pytest.raises(SystemExit, match="the sweep declares its jobs"):
         ablations.main([override])
+
+
+def test_python_m_psvh_ablations_runs_the_driver():
+    """``python -m psvh.ablations`` (``make ablations``) is the package's ``__main__``: it reaches ``main``, which
+    refuses a declared override before launching anything (about 1 s: no torch import)."""
+    done = subprocess.run([sys.executable, "-m", "psvh.ablations", "ablation=full"], capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode == 1 and "the sweep declares its jobs" in done.stderr
 
 
 # ------------------------------------------------------------------ the declared sweep (conf/sweep/)
@@ -275,7 +284,7 @@ def test_every_sweep_job_composes_with_its_role(compose_psvh):
 # ------------------------------------------------------------------ one smoke sweep, end to end
 @pytest.fixture
 def in_process(monkeypatch):
-    """``ablations._run`` through Hydra in this process: the same ``python -m psvh.run`` arguments, without a
+    """``ablations.driver._run`` through Hydra in this process: the same ``python -m psvh.run`` arguments, without a
     Python start (torch and Lightning imports) per launch, which the 2-core CI machine cannot afford."""
     from hydra.core.hydra_config import HydraConfig
 
@@ -290,7 +299,7 @@ def in_process(monkeypatch):
 
     root = logging.getLogger()
     handlers, level = list(root.handlers), root.level
-    monkeypatch.setattr(ablations, "_run", run_here)
+    monkeypatch.setattr(driver, "_run", run_here)
     yield launched
     HydraConfig.instance().cfg = None  # neither Hydra's job context nor its job logging leaks into later tests
     for handler in root.handlers:
@@ -306,7 +315,7 @@ def test_smoke_sweep_end_to_end(tmp_path, monkeypatch, in_process, tiny_override
     folders, ``latest`` points at the sweep; sim-to-real evaluates the full chain on the real tree through
     ``test_data``."""
     monkeypatch.setenv("PSVH_OUTPUT_ROOT", str(tmp_path))
-    monkeypatch.setattr(ablations, "REAL_R2N2", real_r2n2_root)
+    monkeypatch.setattr(driver, "REAL_R2N2", real_r2n2_root)
     quiet = [o for o in tiny_overrides if "callbacks" not in o and not o.startswith("trainer.limit_val")]
     assert ablations.main([*quiet, "callbacks=none", "logger=none", "trainer.limit_val_batches=0",
                            "training.checkpoint_every_n_steps=1000",

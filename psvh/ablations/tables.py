@@ -1,44 +1,18 @@
-"""``python -m psvh.ablations [overrides]`` (``make ablations``): the paper's Table 1–3 from one declared sweep.
-
-The jobs are config (``conf/sweep/``):
-
-1. ``+sweep=ablations``: one Hydra multirun of ``+stage=finetune`` over every ``conf/ablation/*.yaml``
-   (``hydra.sweeper.params: {ablation: glob(*)}``; ``coarse`` trains once, ``refine`` once per R-Net input —
-   stage checkpoints are keyed by their config);
-2. one run per ``conf/sweep/eval/*.yaml``, each an evaluation of the full model that reuses its stages:
-   ``table2_images`` (Table 2, natural-image backgrounds) and ``sim_to_real`` (the real R2N2 models of
-   ``../shared/data/r2n2_real`` through ``test_data``; skipped when that tree is absent);
-3. tables (markdown + csv) with the paper's numbers beside ours, and Fig. 5 / Fig. 8-style plots, into
-   ``outputs/ablations/<time>/`` with ``outputs/ablations/latest`` pointing at it.
-
-Each run folder's ``config.yaml`` (the resolved config ``run_pipeline`` writes) names its role in
-``sweep_job`` (``ablation``, or the evaluation's name); :func:`collect` finds the jobs by it, never by folder
-names. The ablations and the evaluations are two Hydra launches, not one: the basic sweeper runs the product of
-its parameters, and five ablations plus two evaluations of one of them is not a product.
-
-Columns are the categories the runs' ``metrics.json`` list (``protocol.categories``, i.e. ``data.categories``
-in its order; the default config's is the paper's: car, airplane, chair, couch). Every "Mean" cell is the mean
-of the per-category means (the paper's); each table's footnote gives the per-sample mean (Pix2Vox's "overall")
-too, and the csv has both (``mean``, ``sample_mean``).
-
-Extra arguments are Hydra overrides passed to every run, e.g. ``experiment=smoke`` or ``seed=1``.
-"""
+"""The sweep's tables: its jobs found by their run folders' config (:func:`collect`), one row per metrics block
+(both means labelled), markdown + csv with the paper's numbers beside ours (:func:`write_table`); the layout of
+each table in :func:`table_specs`. Column and "Mean" conventions: :mod:`psvh.ablations`."""
 
 from __future__ import annotations
 
 import csv
 import io
 import json
-import os
-import subprocess
-import sys
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import yaml
 
-from psvh.compose import CONF_DIR, output_root
+from psvh.ablations.figures import figures
 from psvh.io import atomic_write_text
 
 PAPER_COLUMNS = ("car", "airplane", "chair", "couch")  # the order of the paper's tuples below (then the mean)
@@ -58,7 +32,6 @@ ROW_SOURCE = {"Before Refine.": ("full", "before"), "After Refine.": ("full", "a
               "Refine. w/o H": ("no_hull", "after"), "Refine. w. GT H": ("gt_hull", "after"),
               "Refine. w/o 2 prob.maps": ("no_prob_maps", "after"),
               "Refine. w/o end-to-end": ("no_finetune", "after")}
-REAL_R2N2 = Path(__file__).resolve().parents[2] / "shared" / "data" / "r2n2_real"
 MEAN_NOTE = ("Mean = mean of the per-category means (the paper's); per-sample mean (Pix2Vox's \"overall\"): "
              "{}.")
 # a table row, as a metrics.json block holds it: {"per_category": {name: value or None}, "mean": mean of the
@@ -69,13 +42,6 @@ Row = dict
 
 def _row(per_category: dict, mean, sample_mean) -> Row:
     return {"per_category": per_category, "mean": mean, "sample_mean": sample_mean}
-
-
-def _run(args: list[str]) -> None:
-    """One ``python -m psvh.run`` launch (its own process: Lightning's DDP ranks re-run ``psvh.run``)."""
-    command = [sys.executable, "-m", "psvh.run", *args]
-    print("+", " ".join(command), flush=True)
-    subprocess.run(command, check=True)
 
 
 def _iou_row(metrics: dict, which: str, where: str = "metrics.json") -> Row:
@@ -253,114 +219,3 @@ def tables(sweep_dir: Path) -> str:
     out = [write_table(sweep_dir, **spec) for spec in table_specs(sweep)]
     figures(sweep_dir, sweep.ablations)
     return "\n".join(out)
-
-
-def real_categories(trained: list[str], root: Path = REAL_R2N2) -> list[str]:
-    """The trained categories (in their order) whose synset folder ``root`` holds in both R2N2 folders."""
-    from psvh.data.r2n2 import CATEGORY_TO_SYNSET, RENDERING_DIR, VOXEL_DIR
-
-    return [c for c in trained if all((root / d / CATEGORY_TO_SYNSET.get(c, c)).is_dir()
-                                      for d in (RENDERING_DIR, VOXEL_DIR))]
-
-
-def figures(sweep_dir: Path, results: dict[str, dict]) -> None:
-    """Fig. 5 (per-image IoU before vs after refinement) and Fig. 8 (gain vs pose error, silhouette IoU,
-    azimuth) from the full model's per_sample.csv."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    path = Path(results["full"]["run_dir"]) / "per_sample.csv"
-    if not path.is_file():
-        return
-    rows = list(csv.DictReader(path.open()))
-    get = lambda k: np.array([float(r[k]) for r in rows])  # noqa: E731
-    before, after, cat = get("iou_before"), get("iou_after"), get("category").astype(int)
-    names = results["full"]["protocol"]["categories"]
-    fig, axes = plt.subplots(1, len(names), figsize=(4 * len(names), 4), squeeze=False)
-    for i, name in enumerate(names):
-        ax, sel = axes[0, i], cat == i
-        ax.scatter(before[sel], after[sel], s=4, alpha=0.5)
-        ax.plot([0, 1], [0, 1], "k--", lw=0.8)
-        ax.set(title=f"{name}: {np.mean(after[sel] > before[sel]) * 100:.0f}% improved", xlabel="IoU before",
-               ylabel="IoU after", xlim=(0, 1), ylim=(0, 1))
-    fig.tight_layout()
-    fig.savefig(sweep_dir / "iou_before_after.png", dpi=110)
-    plt.close(fig)
-    gain = after - before
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4))
-    for ax, key, label in zip(axes, ("rotation_error_deg", "silhouette_iou", "azimuth_deg"),
-                              ("rotation error (°)", "silhouette IoU", "azimuth (°)")):
-        x = get(key)
-        ax.scatter(x, gain, s=4, alpha=0.4)
-        edges = np.quantile(x, np.linspace(0, 1, 9))
-        centers = 0.5 * (edges[1:] + edges[:-1])
-        means = [gain[(x >= a) & (x <= b)].mean() if np.any((x >= a) & (x <= b)) else np.nan
-                 for a, b in zip(edges[:-1], edges[1:])]
-        ax.plot(centers, means, "r-o", ms=3, label="binned mean")
-        ax.axhline(0, color="k", lw=0.8)
-        ax.set(xlabel=label, ylabel="IoU gain from refinement")
-        ax.legend()
-    fig.tight_layout()
-    fig.savefig(sweep_dir / "gain_vs_pose.png", dpi=110)
-    plt.close(fig)
-
-
-def point_latest(sweep_dir: Path) -> Path:
-    latest = sweep_dir.parent / "latest"
-    tmp = sweep_dir.parent / f".latest.{os.getpid()}"
-    tmp.unlink(missing_ok=True)
-    tmp.symlink_to(sweep_dir.name)
-    os.replace(tmp, latest)
-    return latest
-
-
-def evaluation_names(conf_dir: Path = CONF_DIR) -> list[str]:
-    """The extra evaluations: one per ``conf/sweep/eval/*.yaml``."""
-    return sorted(p.stem for p in (conf_dir / "sweep" / "eval").glob("*.yaml"))
-
-
-def evaluation_overrides(name: str, trained: list[str]) -> list[str] | None:
-    """What an evaluation needs beyond its file (values derived at run time); None: skip it."""
-    if name != "sim_to_real":
-        return []
-    real = real_categories(trained, REAL_R2N2) if REAL_R2N2.is_dir() else []
-    if not real:
-        print(f"sim-to-real skipped: {REAL_R2N2} is absent or holds none of {trained}")
-        return None
-    if real != trained[:len(real)]:
-        print(f"warning: sim-to-real evaluates {real}, not a prefix of the trained {trained}: their category ids "
-              "differ from training's (the P-Net's category input sees other ids)")
-    return [f"test_data.root={REAL_R2N2}", f"test_data.categories=[{','.join(real)}]"]
-
-
-DECLARED = ("ablation=", "stage=", "+stage=", "stage.", "+sweep", "sweep_job=", "test_data", "hydra.sweep.dir=",
-            "hydra.run.dir=")
-
-
-def main(argv: list[str] | None = None) -> int:
-    overrides = list(sys.argv[1:] if argv is None else argv)
-    declared = [o for o in overrides if o.startswith(DECLARED)]
-    if declared:
-        raise SystemExit(f"{declared}: the sweep declares its jobs (conf/sweep/); pass only overrides shared by "
-                         "every job, e.g. experiment=smoke or seed=1")
-    sweep_dir = (output_root() / "ablations" / time.strftime("%Y-%m-%d_%H-%M-%S")).resolve()
-    started = time.perf_counter()
-    # hydra.sweeper.* (e.g. hydra.sweeper.params.ablation='full,no_hull') narrows the ablation sweep only
-    shared = [o for o in overrides if not o.startswith("hydra.sweeper.")]
-    _run(["-m", "+sweep=ablations", f"hydra.sweep.dir={sweep_dir}", *overrides])
-    trained = collect(sweep_dir).ablations["full"]["protocol"]["categories"]
-    for name in evaluation_names():
-        extra = evaluation_overrides(name, trained)
-        if extra is not None:
-            _run([f"+sweep/eval={name}", f"hydra.run.dir={sweep_dir / name}", *extra, *shared])
-    print(tables(sweep_dir))
-    latest = point_latest(sweep_dir)
-    print(f"ablations: {time.perf_counter() - started:.0f} s; tables and figures in {latest} → {sweep_dir}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
