@@ -19,6 +19,9 @@ evaluate: true          # evaluate the last stage on the test split and write me
 # keys hash `data`, so the trained chain is found and reused), e.g. +test_data.root=/R2N2
 # '+test_data.categories=[chair]' +test_data.test_split=all. A test root is read, never generated into.
 test_data: {}
+# Also report each IoU at the threshold chosen on the val split (metrics.json: val_chosen; the paper's fixed 0.4
+# stays the main column). Costs one evaluation of the val split per checkpoint, cached beside it.
+choose_thresholds_on_val: true
 
 hydra:
   run:

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import time
 from pathlib import Path
 
@@ -25,8 +24,11 @@ from omegaconf import DictConfig, OmegaConf
 
 from psvh.coordination import is_leader as is_rank_zero  # the one process that writes files
 from psvh.coordination import stage_lock
+from psvh.io import atomic_open
 from psvh.io import atomic_write_text as _atomic_write_text
 from psvh.config import ConfigError, is_trained, seed_offset, stage_chain, stage_definitions
+from psvh.evaluation.evaluator import per_sample_csv
+from psvh.evaluation.thresholds import val_chosen
 from psvh.model import CheckpointError, build_model, load_trained_nets, nets_trained_by, read_checkpoint
 from psvh.stage_keys import RESULTS_LAYOUT, digest, stage_dir, stage_key  # noqa: F401  (re-exported)
 
@@ -43,17 +45,8 @@ class AtomicCheckpointIO(TorchCheckpointIO):
     """torch.save to a temp file, fsync, rename: a kill never leaves a truncated checkpoint behind."""
 
     def save_checkpoint(self, checkpoint, path, storage_options=None):
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        try:
-            with open(tmp, "wb") as fh:
-                torch.save(checkpoint, fh)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
-        finally:
-            tmp.unlink(missing_ok=True)
+        with atomic_open(path) as fh:
+            torch.save(checkpoint, fh)
 
     def load_checkpoint(self, path, map_location=None, weights_only=None):
         """Always onto the CPU (as Lightning's default does): each rank's optimizer state then follows its
@@ -178,23 +171,6 @@ def coarse_reference(cfg: DictConfig, checkpoint: Path, datamodule) -> dict:
     return summary
 
 
-def write_per_sample(columns: dict[str, torch.Tensor], path: Path, azimuth_of) -> None:
-    """per_sample.csv: one row per test image (``columns``: name → (N,) tensor), plus its azimuth."""
-    import csv
-    import io
-
-    if not len(columns["view"]):
-        return
-    buffer = io.StringIO()
-    writer = csv.writer(buffer)
-    writer.writerow(list(columns) + ["azimuth_deg"])
-    for i in range(len(columns["view"])):
-        row = [columns[k][i].item() for k in columns]
-        writer.writerow([round(v, 5) if isinstance(v, float) else v for v in row]
-                        + [round(azimuth_of(int(columns["model_index"][i]), int(columns["view"][i])), 3)])
-    atomic_write_text(path, buffer.getvalue())
-
-
 def wait_for_dataset(datamodule, timeout_s: float = 3600.0) -> None:
     if datamodule.generate is None:
         return
@@ -216,11 +192,12 @@ def prepared_datamodule(data_cfg: DictConfig):
     return datamodule
 
 
-def evaluation_datamodule(cfg: DictConfig, datamodule):
-    """The data evaluated on: ``datamodule`` itself, or ``cfg.test_data``'s fields merged over ``cfg.data``
-    (stage keys hash ``data`` only, so the chain trained on ``data`` is found and reused). Test data with its
-    own ``root`` is read, never generated into, unless ``test_data.generate`` says otherwise."""
-    overrides = cfg.get("test_data") or {}
+def evaluation_datamodule(cfg: DictConfig, datamodule, **fields):
+    """The data evaluated on: ``datamodule`` itself, or ``cfg.test_data``'s fields (then ``fields``, e.g.
+    ``test_split="val"``) merged over ``cfg.data`` (stage keys hash ``data`` only, so the chain trained on
+    ``data`` is found and reused). Test data with its own ``root`` is read, never generated into, unless
+    ``test_data.generate`` says otherwise."""
+    overrides = {**(cfg.get("test_data") or {}), **fields}
     if not overrides:
         return datamodule
     merged = OmegaConf.merge(OmegaConf.to_container(cfg.data, resolve=True), overrides)
@@ -228,7 +205,7 @@ def evaluation_datamodule(cfg: DictConfig, datamodule):
         merged.generate = None
     if merged.root is None:
         raise ConfigError("test_data sets no root: add +test_data.root=/path/to/R2N2")
-    log.info("evaluating on %s (test_data), trained on %s", merged.root, cfg.data.root)
+    log.info("evaluating on %s (%s split), trained on %s", merged.root, merged.test_split, cfg.data.root)
     return prepared_datamodule(merged)
 
 
@@ -271,6 +248,8 @@ def run_pipeline(cfg: DictConfig) -> dict:
         if "coarse" in checkpoints:
             metrics["before_refine"] = coarse_reference(cfg, checkpoints["coarse"], test_datamodule)
         metrics["protocol"] = test_datamodule.protocol()
+        if cfg.get("choose_thresholds_on_val") and test_datamodule.test_split == "test":
+            metrics["val_chosen"] = thresholds_chosen_on_val(cfg, last_stage, checkpoints, metrics, datamodule)
     # metrics.json holds only what the model measured (identical across identical runs); timing goes beside it
     atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, indent=2))
     atomic_write_text(out_dir / "timing.json", json.dumps({"wall_time_s": round(time.perf_counter() - started, 1)}))
@@ -278,23 +257,39 @@ def run_pipeline(cfg: DictConfig) -> dict:
     return metrics
 
 
-def cached_evaluation(cfg: DictConfig, stage: str, checkpoint: Path, datamodule, out_dir: Path) -> dict:
+def thresholds_chosen_on_val(cfg: DictConfig, stage: str, checkpoints: dict, metrics: dict, datamodule) -> dict:
+    """Each IoU's threshold chosen on the val split (:mod:`psvh.evaluation.thresholds`), with the test block at it:
+    ``{"iou_after": {"threshold", "val_mean", "test"}, "iou_before": ...}`` (V⁺ and Stage-1 V)."""
+    val = evaluation_datamodule(cfg, datamodule, test_split="val")
+    chosen = {}
+    if "iou_after" in metrics["test"]:
+        chosen["iou_after"] = val_chosen(cached_evaluation(cfg, stage, checkpoints[stage], val)["iou_after"],
+                                         metrics["test"]["iou_after"])
+    if "before_refine" in metrics:
+        chosen["iou_before"] = val_chosen(coarse_reference(cfg, checkpoints["coarse"], val)["iou"],
+                                          metrics["before_refine"]["iou"])
+    return chosen
+
+
+def cached_evaluation(cfg: DictConfig, stage: str, checkpoint: Path, datamodule, out_dir: Path | None = None) -> dict:
     """Test metrics of a checkpoint, cached beside it per (protocol, test hull): a rerun sweep skips
-    finished jobs. Writes per_sample.csv into ``out_dir``."""
+    finished jobs. Writes per_sample.csv into ``out_dir`` (None: nowhere)."""
     key = digest({"protocol": datamodule.protocol(), "test_hull": cfg.ablation.test_hull, "stage": stage,
                    "layout": RESULTS_LAYOUT,
                    "hull": OmegaConf.to_container(cfg.hull, resolve=True)})
     cache, rows = checkpoint.parent / f"eval-{key}.json", checkpoint.parent / f"eval-{key}.csv"
     if cache.is_file() and rows.is_file() and cache.stat().st_mtime >= checkpoint.stat().st_mtime:
         log.info("evaluation of %s reused from %s", checkpoint, cache)
-        atomic_write_text(out_dir / "per_sample.csv", rows.read_text())
+        if out_dir is not None:
+            atomic_write_text(out_dir / "per_sample.csv", rows.read_text())
         return json.loads(cache.read_text())
     results = evaluate(cfg, stage, checkpoint, datamodule)
     if not is_rank_zero():
         results.pop("per_sample")
         return results
     index = datamodule.datasets["test"].index
-    write_per_sample(results.pop("per_sample"), rows, lambda m, v: float(index.meta[m, v, 0]))
-    atomic_write_text(out_dir / "per_sample.csv", rows.read_text())
+    atomic_write_text(rows, per_sample_csv(results.pop("per_sample"), lambda m, v: float(index.meta[m, v, 0])))
+    if out_dir is not None:
+        atomic_write_text(out_dir / "per_sample.csv", rows.read_text())
     atomic_write_text(cache, json.dumps(results, indent=2))
     return results

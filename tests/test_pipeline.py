@@ -100,6 +100,23 @@ def test_metrics_json(chain):
     assert rows[0].startswith("model_index,view,category,iou_before,iou_after") and len(rows) == 1 + 4
 
 
+def test_thresholds_are_chosen_on_the_val_split_and_reported_on_test(chain):
+    from psvh.evaluation.thresholds import choose_threshold
+
+    chosen = chain.metrics["val_chosen"]
+    dm = pipeline.prepared_datamodule(chain.cfg.data)
+    val = pipeline.evaluation_datamodule(chain.cfg, dm, test_split="val")
+    assert val.protocol()["test_split"] == "val" and val.protocol()["test_images"] == 2 * 2  # 1 model/category
+    val_after = pipeline.cached_evaluation(chain.cfg, "finetune", chain.stages["finetune"] / "final.ckpt", val)
+    val_before = pipeline.coarse_reference(chain.cfg, chain.stages["coarse"] / "final.ckpt", val)["iou"]
+    for name, val_blocks, test_blocks in (("iou_after", val_after["iou_after"], chain.metrics["test"]["iou_after"]),
+                                          ("iou_before", val_before, chain.metrics["before_refine"]["iou"])):
+        threshold = choose_threshold(val_blocks)
+        assert chosen[name]["threshold"] == float(threshold)
+        assert chosen[name]["val_mean"] == val_blocks[threshold]["mean"]
+        assert chosen[name]["test"] == test_blocks[threshold]
+
+
 def test_resolved_config_in_run_folder_and_checkpoints(chain):
     resolved = OmegaConf.to_container(chain.cfg, resolve=True)
     assert yaml.safe_load((chain.run_dir / "config.yaml").read_text()) == resolved

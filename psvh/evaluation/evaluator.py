@@ -7,7 +7,9 @@ and DDP syncs them in ``compute()``); the LightningModule feeds it batches and o
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import csv
+import io
+from collections.abc import Callable, Mapping, Sequence
 
 import torch
 from torch import Tensor, nn
@@ -122,3 +124,16 @@ class Evaluator(nn.Module):
         result["pose"] = {k: (per_cat(v) if k.endswith("_per_category") or k == "count" else _round(v))
                           for k, v in pose.items()}
         return result
+
+
+def per_sample_csv(columns: Mapping[str, Tensor], azimuth_of: Callable[[int, int], float]) -> str:
+    """per_sample.csv's text: one row per test image (``columns``: name → (N,) tensor, as
+    :meth:`Evaluator.per_sample` rows concatenated), plus its azimuth ``azimuth_of(model_index, view)`` in degrees."""
+    buffer = io.StringIO()
+    writer = csv.writer(buffer)
+    writer.writerow(list(columns) + ["azimuth_deg"])
+    for i in range(len(columns["view"])):
+        row = [columns[k][i].item() for k in columns]
+        writer.writerow([round(v, 5) if isinstance(v, float) else v for v in row]
+                        + [round(azimuth_of(int(columns["model_index"][i]), int(columns["view"][i])), 3)])
+    return buffer.getvalue()
