@@ -1,0 +1,142 @@
+"""The baselines of :mod:`psvh.evaluation.baselines` on a data module's train and test splits.
+
+:func:`run_baselines` reads every model's voxel grid from the split's :class:`~psvh.data.dataset.ModelIndex`
+(one array, no view decoded) and decodes images only where a baseline looks at them (retrieval and the
+hulls). Test images are the data module's test dataset, exactly the images the model is scored on; the
+retrieval database is every training view rendered on a plain white background without crop shift (the
+training augmentation draws random backgrounds, which a database should not hold).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Iterator, Sequence
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+from torch.utils.data import DataLoader
+
+from psvh.data.dataset import R2N2Views
+from psvh.evaluation.baselines import (Features, SilhouetteAndPose, category_prior, hull_predictions, iou_blocks,
+                                       nearest_features, nearest_shapes, prior_predictions)
+from psvh.evaluation.metrics import DEFAULT_VOXEL_THRESHOLDS, VoxelIoU
+from psvh.hull import VisualHull
+
+log = logging.getLogger(__name__)
+
+BASELINES = ("category_prior", "nearest_shape_oracle", "image_retrieval", "hull_gt", "hull_predicted")
+
+
+class BaselineResults(NamedTuple):
+    """``iou``: baseline name → IoU blocks (:func:`psvh.evaluation.baselines.iou_blocks`); ``seconds``: baseline
+    name → wall-clock seconds it took (data decoding included); ``retrieved``: (Q,) long, the training model
+    retrieved for each test image (empty without retrieval)."""
+
+    iou: dict[str, dict]
+    seconds: dict[str, float]
+    retrieved: Tensor
+
+
+def split_shapes(dataset: R2N2Views) -> tuple[Tensor, Tensor]:
+    """Every model of a split: voxels (N, 32, 32, 32) bool [x, y, z] and category (N,) long, read from the
+    dataset's model index (a memory-mapped array; no view decoded)."""
+    index = dataset.index
+    return torch.from_numpy(np.array(index.voxels, dtype=bool)), torch.from_numpy(np.array(index.category, np.int64))
+
+
+def clean_views(dataset: R2N2Views) -> R2N2Views:
+    """The views of ``dataset``'s models on a plain white background, centre-cropped (no shift), deterministic:
+    the retrieval database of a training split."""
+    return R2N2Views(dataset.index, dataset.image_size, deterministic=True)
+
+
+def _batches(dataset: R2N2Views, batch_size: int) -> Iterator[dict[str, Tensor]]:
+    yield from DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
+
+
+def dataset_features(features: Features, dataset: R2N2Views, batch_size: int = 64) -> tuple[Tensor, Tensor]:
+    """``features`` of every image of ``dataset`` in its order → (P, F) float32 and the model index (P,) long of
+    each image."""
+    feats, models = [], []
+    for batch in _batches(dataset, batch_size):
+        feats.append(features(batch["image"]).float().cpu())
+        models.append(batch["model_index"])
+    return torch.cat(feats), torch.cat(models)
+
+
+def run_baselines(datamodule, features: Features | None = None,
+                  silhouette_and_pose: SilhouetteAndPose | None = None, hull: nn.Module | None = None,
+                  thresholds: Sequence[float] = DEFAULT_VOXEL_THRESHOLDS, metric: str = "cosine",
+                  batch_size: int = 64, baselines: Sequence[str] = BASELINES) -> BaselineResults:
+    """Score the baselines on ``datamodule``'s test split, with its train split as the training set.
+
+    datamodule: an :class:`~psvh.data.datamodule.R2N2DataModule` (``setup`` is called when it has no datasets).
+    features: image features for retrieval (e.g. :func:`~psvh.evaluation.baselines.vnet_features` of the trained
+        model); None leaves ``image_retrieval`` out. silhouette_and_pose: S and pose predictor
+        (:func:`~psvh.evaluation.baselines.predicted_silhouette_and_pose`); None leaves ``hull_predicted`` out.
+    hull: the PSVH layer to build hulls with (the config's ``hull`` node; None = :class:`VisualHull` defaults).
+    metric: retrieval metric, ``cosine`` or ``l2``. baselines: which of :data:`BASELINES` to run.
+    """
+    unknown = [b for b in baselines if b not in BASELINES]
+    if unknown:
+        raise ValueError(f"unknown baselines {unknown}; choose from {BASELINES}")
+    if not datamodule.datasets:
+        datamodule.setup("test")
+    train, test = datamodule.datasets["train"], datamodule.datasets["test"]
+    names = list(datamodule.category_names)
+    C = len(names)
+    train_voxels, train_category = split_shapes(train)
+    test_voxels, test_category = split_shapes(test)
+    wanted = [b for b in baselines if not (b == "image_retrieval" and features is None)
+              and not (b == "hull_predicted" and silhouette_and_pose is None)]
+    iou: dict[str, dict] = {}
+    seconds: dict[str, float] = {}
+    retrieved = torch.zeros(0, dtype=torch.long)
+
+    def timed(name: str, fn: Callable[[], dict]) -> None:
+        start = time.perf_counter()
+        iou[name] = fn()
+        seconds[name] = time.perf_counter() - start
+        log.info("baseline %s: IoU@0.4 mean %s in %.1f s", name, iou[name].get("0.4", {}).get("mean"), seconds[name])
+
+    def score(probs: Tensor, target: Tensor, category: Tensor) -> dict:
+        return iou_blocks(probs, target, category, names, thresholds)
+
+    if "category_prior" in wanted:
+        timed("category_prior", lambda: score(
+            prior_predictions(category_prior(train_voxels, train_category, C), test_category), test_voxels,
+            test_category))
+    if "nearest_shape_oracle" in wanted:
+        timed("nearest_shape_oracle", lambda: score(
+            train_voxels[nearest_shapes(test_voxels, train_voxels)[0]], test_voxels, test_category))
+    if "image_retrieval" in wanted:
+        def retrieval() -> dict:
+            nonlocal retrieved
+            database, database_model = dataset_features(features, clean_views(train), batch_size)
+            query, query_model = dataset_features(features, test, batch_size)
+            retrieved = database_model[nearest_features(query, database, metric)]
+            return score(train_voxels[retrieved], test_voxels[query_model], test_category[query_model])
+
+        timed("image_retrieval", retrieval)
+    hull = hull if hull is not None else VisualHull()
+    for name, source in (("hull_gt", "gt"), ("hull_predicted", "predicted")):
+        if name in wanted:
+            timed(name, lambda source=source: _score_hulls(test, hull, source, silhouette_and_pose, names,
+                                                         thresholds, batch_size))
+    return BaselineResults(iou, seconds, retrieved)
+
+
+def _score_hulls(test: R2N2Views, hull: nn.Module, source: str, silhouette_and_pose: SilhouetteAndPose | None,
+                 names: list[str], thresholds: Sequence[float], batch_size: int) -> dict:
+    """IoU blocks of H over the test images, from GT (``source="gt"``) or predicted silhouettes and poses."""
+    metric = VoxelIoU(len(names), thresholds)
+    for batch in _batches(test, batch_size):
+        if source == "gt":
+            silhouette, pose = batch["silhouette"], batch["pose"]
+        else:
+            silhouette, pose = silhouette_and_pose(batch["image"], batch["category"])
+        metric.update(hull_predictions(silhouette, pose, batch["K"], hull), batch["voxels"][:, 0], batch["category"])
+    return iou_blocks(torch.zeros(0), torch.zeros(0), torch.zeros(0, dtype=torch.long), names, metric=metric)
