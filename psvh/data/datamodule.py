@@ -3,9 +3,9 @@ ShapeNet download. Splits follow 3D-R2N2 (first 80 % of each category's sorted i
 validation = a slice of train), read from ``ROOT/split.json`` when the tree has one.
 
 Renderings are decoded once into a memory-mapped cache (:mod:`psvh.data.view_cache`) that every rank and
-loader worker shares; ``cache_dir=None`` keeps the former in-memory index per process. Under DDP the train
-loader is sharded by Lightning; val and test use an ``UnrepeatedDistributedSampler`` so every image is
-evaluated exactly once (shards may differ in length by one).
+loader worker shares; ``cache_dir=None`` keeps the former in-memory index per process. Each rank's loaders
+are :func:`psvh.data.loaders.rank_loader`'s: under DDP the train loader is sharded by Lightning; val and test use
+an ``UnrepeatedDistributedSampler`` so every image is evaluated exactly once (shards may differ in length by one).
 """
 
 from __future__ import annotations
@@ -18,12 +18,12 @@ from pathlib import Path
 
 import lightning as L
 from lightning.pytorch.accelerators import CUDAAccelerator
-from lightning.pytorch.overrides.distributed import UnrepeatedDistributedSampler
 from lightning.pytorch.utilities.rank_zero import rank_zero_only
 from torch.utils.data import DataLoader
 
 from psvh.data.backgrounds import load_backgrounds
-from psvh.data.dataset import BadDataError, EpochShuffleSampler, ModelIndex, R2N2Views, build_index
+from psvh.data.dataset import BadDataError, ModelIndex, R2N2Views, build_index
+from psvh.data.loaders import rank_batch_size, rank_loader, resolve_num_workers
 from psvh.data.view_cache import cached_index
 from psvh.data.r2n2 import CATEGORY_TO_SYNSET, SYNSETS, ModelRecord, Problem, R2N2Error, scan_tree
 from psvh.data.split import split_ids
@@ -32,20 +32,6 @@ log = logging.getLogger(__name__)
 
 SPLITS = ("train", "val", "test")
 _INDEX_CACHE: dict[tuple, tuple[ModelIndex, list[Problem]]] = {}  # shared by the stages of one process
-
-
-def resolve_num_workers(num_workers: int | str, local_world_size: int = 1, cpus: int | None = None) -> int:
-    """``"auto"``: 0 (in-process loading) on machines with ≤ 4 CPU cores, else the cores per local rank
-    minus one for the training process, capped at 8; an int is used as given."""
-    if num_workers != "auto":
-        if isinstance(num_workers, str) and not num_workers.isdigit():
-            raise ValueError(f"data.num_workers must be 'auto' or an int >= 0, got {num_workers!r}")
-        return int(num_workers)
-    if cpus is None:
-        cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    if cpus <= 4:
-        return 0
-    return max(1, min(8, cpus // max(1, local_world_size) - 1))
 
 
 def protocol_split(records: list[ModelRecord]) -> dict[str, dict[str, list[str]]]:
@@ -271,29 +257,15 @@ class R2N2DataModule(L.LightningDataModule):
         return int(trainer.world_size), int(trainer.global_rank), int(trainer.num_devices)
 
     def _loader(self, name: str, shuffle: bool) -> DataLoader:
-        dataset = self.datasets[name]
         world, rank, local_world = self._world()
-        if shuffle:  # Lightning shards this sampler under DDP and calls its set_epoch every epoch
-            sampler = EpochShuffleSampler(len(dataset), seed=self.seed)
-        elif world > 1:  # unpadded shards: every image evaluated exactly once (Lightning leaves these alone)
-            if len(dataset) < world:
-                raise ValueError(f"{name} split has {len(dataset)} image(s), fewer than the {world} ranks")
-            sampler = UnrepeatedDistributedSampler(dataset, num_replicas=world, rank=rank, shuffle=False)
-        else:
-            sampler = None
-        workers = resolve_num_workers(self.num_workers, local_world)
         pin = self.trainer is not None and isinstance(self.trainer.accelerator, CUDAAccelerator)
-        return DataLoader(dataset, batch_size=self.rank_batch_size(world) if shuffle else self.eval_batch_size,
-                          sampler=sampler, num_workers=workers, drop_last=shuffle,
-                          persistent_workers=workers > 0, pin_memory=pin)
+        return rank_loader(self.datasets[name], name, shuffle,
+                           self.rank_batch_size(world) if shuffle else self.eval_batch_size, self.num_workers,
+                           self.seed, world, rank, local_world, pin_memory=pin)
 
     def rank_batch_size(self, world_size: int) -> int:
-        """Each rank's share of ``batch_size``, which is the batch of one optimiser step over all ranks: learning
-        rates and milestones then mean the same at any world size."""
-        if self.batch_size % world_size:
-            raise ValueError(f"data.batch_size={self.batch_size} (the batch of one step, all ranks together) is not "
-                             f"divisible by the {world_size} ranks; set training.batch_size to a multiple of it")
-        return self.batch_size // world_size
+        """Each rank's share of ``batch_size`` (:func:`psvh.data.loaders.rank_batch_size`)."""
+        return rank_batch_size(self.batch_size, world_size)
 
     def train_dataloader(self) -> DataLoader:
         return self._loader("train", shuffle=True)

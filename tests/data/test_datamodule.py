@@ -1,4 +1,5 @@
-"""The data module's loaders: DDP eval shards, epoch-dependent training items, worker settings, splits=all."""
+"""The data module's loaders (psvh.data.datamodule through psvh.data.loaders): DDP eval shards, epoch-dependent
+training items, worker settings, splits=all."""
 
 from __future__ import annotations
 
@@ -9,7 +10,8 @@ import pytest
 import torch
 from lightning.pytorch.accelerators import CPUAccelerator, CUDAAccelerator
 
-from psvh.data.datamodule import R2N2DataModule, resolve_num_workers
+from psvh.data.datamodule import R2N2DataModule
+from psvh.data.loaders import resolve_num_workers
 
 
 def _fake_trainer(world: int, rank: int, accelerator=None):
