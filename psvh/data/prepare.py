@@ -162,8 +162,10 @@ def prepare(inputs, out: str | os.PathLike, category: str, synset: str | None = 
     if workers == 1:
         results = [prepare_model(f, *args) for f in files]
     else:
+        # never "fork": rendering runs torch (psvh.geometry's camera), and a child forked after the parent's
+        # OpenMP threads ran waits forever at its first parallel region; forkserver workers start clean
         methods = multiprocessing.get_all_start_methods()
-        ctx = multiprocessing.get_context("fork" if "fork" in methods else None)
+        ctx = multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
             futures = {pool.submit(prepare_model, f, *args): i for i, f in enumerate(files)}
             done = {}
