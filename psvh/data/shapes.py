@@ -8,6 +8,13 @@ A :class:`Shape` is a list of watertight parts (boxes, cylinders, capsules, elli
 may overlap; keep them separate — :mod:`psvh.data.voxelize` tests each part and ORs the results, and
 :mod:`psvh.data.render` concatenates them for ray casting. Thin parts (chair legs, wings, fins, pickup bed
 walls) are 1–3 voxels wide at 32³ on purpose.
+
+One module, above the 300-line guideline, because it is one concept: the procedural shape grammar. The
+primitives and the part builder exist only for the four category generators (nothing outside this module uses
+them), and the generators are one set of conventions — frame, proportions drawn from ``rng`` in a fixed order
+(the generated tree's bytes depend on it), part names, thin-part widths — read and changed together; a module
+per category would spread one grammar over five files. It is to be rewritten as a whole for issue #14 (an
+embedded world whose training carries over to real renderings), so it is kept whole until then.
 """
 
 from __future__ import annotations
