@@ -153,6 +153,14 @@ def _write_json_atomic(path: Path, obj) -> None:
     atomic_write_text(path, json.dumps(obj, indent=2) + "\n")
 
 
+def render_worker_context():
+    """The start method of rendering worker processes: never ``fork``. Rendering runs torch (psvh.geometry's
+    camera), and a child forked after the parent's OpenMP threads ran waits forever at its first parallel
+    region; forkserver workers (spawn where it is absent) start clean."""
+    methods = multiprocessing.get_all_start_methods()
+    return multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
+
+
 def generate_dataset(root: str | os.PathLike, models_per_category: int, seed: int = 0, workers: int = 1,
                      categories=None, progress: bool = True, views: int = N_VIEWS,
                      image_size: int = IMAGE_SIZE) -> Path:
@@ -191,9 +199,7 @@ def generate_dataset(root: str | os.PathLike, models_per_category: int, seed: in
             ids[s].append(write_model(root, s, i, seed, views, image_size))
             bar.update()
     else:
-        methods = multiprocessing.get_all_start_methods()
-        ctx = multiprocessing.get_context("fork" if "fork" in methods else None)
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=render_worker_context()) as pool:
             futures = {pool.submit(write_model, root, s, i, seed, views, image_size): s for s, i in tasks}
             for fut in as_completed(futures):
                 ids[futures[fut]].append(fut.result())

@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import multiprocessing
 import os
 import re
 import shutil
@@ -52,8 +51,8 @@ import numpy as np
 import trimesh
 from scipy import ndimage
 
-from psvh.data.generate import (IMAGE_SIZE, N_VIEWS, PROTOCOL, TMP_DIR, _write_json_atomic, is_complete, sample_views,
-                                write_model_files)
+from psvh.data.generate import (IMAGE_SIZE, N_VIEWS, PROTOCOL, TMP_DIR, _write_json_atomic, is_complete,
+                                render_worker_context, sample_views, write_model_files)
 from psvh.data.mesh_files import MeshError, find_meshes, load_mesh, orientation, solid_parts
 from psvh.data.r2n2 import CATEGORY_TO_SYNSET, VOXEL_DIR
 from psvh.data.render import random_light, render_views
@@ -162,11 +161,7 @@ def prepare(inputs, out: str | os.PathLike, category: str, synset: str | None = 
     if workers == 1:
         results = [prepare_model(f, *args) for f in files]
     else:
-        # never "fork": rendering runs torch (psvh.geometry's camera), and a child forked after the parent's
-        # OpenMP threads ran waits forever at its first parallel region; forkserver workers start clean
-        methods = multiprocessing.get_all_start_methods()
-        ctx = multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=render_worker_context()) as pool:
             futures = {pool.submit(prepare_model, f, *args): i for i, f in enumerate(files)}
             done = {}
             for fut in as_completed(futures):
