@@ -22,6 +22,10 @@ test_data: {}
 # Also report each IoU at the threshold chosen on the val split (metrics.json: val_chosen; the paper's fixed 0.4
 # stays the main column). Costs one evaluation of the val split per checkpoint, cached beside it.
 choose_thresholds_on_val: true
+# Also score Table 1's baselines on the same test images (category prior, image retrieval in stage 1's V-Net
+# features, nearest-shape oracle, visual hull from predicted / GT S and pose): metrics.json's baselines block.
+# make ablations runs them once, in conf/sweep/eval/baselines.yaml.
+baselines: false
 
 hydra:
   run:

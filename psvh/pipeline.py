@@ -27,9 +27,10 @@ from psvh.coordination import stage_lock
 from psvh.io import atomic_open
 from psvh.io import atomic_write_text as _atomic_write_text
 from psvh.config import ConfigError, is_trained, seed_offset, stage_chain, stage_definitions
+from psvh.evaluation.baseline_runner import baseline_metrics
 from psvh.evaluation.evaluator import per_sample_csv
 from psvh.evaluation.thresholds import val_chosen
-from psvh.model import CheckpointError, build_model, load_trained_nets, nets_trained_by, read_checkpoint
+from psvh.model import CheckpointError, build_model, load_model, load_trained_nets, nets_trained_by, read_checkpoint
 from psvh.stage_keys import RESULTS_LAYOUT, digest, stage_dir, stage_key  # noqa: F401  (re-exported)
 
 log = logging.getLogger("psvh")
@@ -248,8 +249,13 @@ def run_pipeline(cfg: DictConfig) -> dict:
         if "coarse" in checkpoints:
             metrics["before_refine"] = coarse_reference(cfg, checkpoints["coarse"], test_datamodule)
         metrics["protocol"] = test_datamodule.protocol()
-        if cfg.get("choose_thresholds_on_val") and test_datamodule.test_split == "test":
-            metrics["val_chosen"] = thresholds_chosen_on_val(cfg, last_stage, checkpoints, metrics, datamodule)
+        wants_val = test_datamodule.test_split == "test" and (cfg.choose_thresholds_on_val or cfg.baselines)
+        val = evaluation_datamodule(cfg, datamodule, test_split="val") if wants_val else None
+        if cfg.choose_thresholds_on_val and val is not None:
+            metrics["val_chosen"] = thresholds_chosen_on_val(cfg, last_stage, checkpoints, metrics, val)
+        if cfg.baselines:  # Table 1's baseline rows on the same test images (psvh.evaluation.baselines)
+            metrics["baselines"] = baseline_metrics(test_datamodule, val, load_model(checkpoints["coarse"]).model,
+                                                    load_model(checkpoints[last_stage]).model)
     # metrics.json holds only what the model measured (identical across identical runs); timing goes beside it
     atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, indent=2))
     atomic_write_text(out_dir / "timing.json", json.dumps({"wall_time_s": round(time.perf_counter() - started, 1)}))
@@ -257,10 +263,9 @@ def run_pipeline(cfg: DictConfig) -> dict:
     return metrics
 
 
-def thresholds_chosen_on_val(cfg: DictConfig, stage: str, checkpoints: dict, metrics: dict, datamodule) -> dict:
-    """Each IoU's threshold chosen on the val split (:mod:`psvh.evaluation.thresholds`), with the test block at it:
-    ``{"iou_after": {"threshold", "val_mean", "test"}, "iou_before": ...}`` (V⁺ and Stage-1 V)."""
-    val = evaluation_datamodule(cfg, datamodule, test_split="val")
+def thresholds_chosen_on_val(cfg: DictConfig, stage: str, checkpoints: dict, metrics: dict, val) -> dict:
+    """Each IoU's threshold chosen on the ``val`` data module's val split (:mod:`psvh.evaluation.thresholds`), with
+    the test block at it: ``{"iou_after": {"threshold", "val_mean", "test"}, "iou_before": ...}`` (V⁺, stage-1 V)."""
     chosen = {}
     if "iou_after" in metrics["test"]:
         chosen["iou_after"] = val_chosen(cached_evaluation(cfg, stage, checkpoints[stage], val)["iou_after"],

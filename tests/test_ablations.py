@@ -183,6 +183,30 @@ def test_jobs_are_found_by_their_config_whatever_their_folders_are_named(tmp_pat
     assert not (tmp_path / "sim_to_real.md").exists() and "0.990" not in table1
 
 
+def test_baseline_rows_and_the_val_chosen_table(tmp_path):
+    cats = ["car", "chair"]
+    b = lambda car, chair: block({"car": car, "chair": chair}, (car + chair) / 2, (car + chair) / 2)  # noqa: E731
+    sweep = sweep_of(tmp_path, cats, b(0.8, 0.6), b(0.7, 0.5))
+    chosen = {"iou_after": {"threshold": 0.3, "val_mean": 0.9, "test": b(0.85, 0.65)},
+              "iou_before": {"threshold": 0.5, "val_mean": 0.8, "test": b(0.75, 0.55)}}
+    full = json.loads((sweep / "job0" / "metrics.json").read_text()) | {"val_chosen": chosen}
+    (sweep / "job0" / "metrics.json").write_text(json.dumps(full))
+    base = metrics(cats, b(0.8, 0.6)) | {"baselines": {
+        "category_prior": {"iou": {"0.4": b(0.6, 0.3)}, "val_chosen": {"threshold": 0.2, "val_mean": 0.5,
+                                                                       "test": b(0.62, 0.32)}},
+        "nearest_shape_oracle": {"iou": {"0.4": b(0.9, 0.7)}}}}
+    write_job(sweep / "baselines", base, sweep_job="baselines")
+    ablations.tables(sweep)
+    table1 = (sweep / "table1.md").read_text()
+    assert table_row(table1, "Baseline: category prior")[:3] == ["0.600 (–)", "0.300 (–)", "0.450 (–)"]
+    assert table_row(table1, "Oracle: nearest training shape")[2] == "0.800 (–)"
+    assert "| Baseline: image retrieval |" not in table1  # not in this job's metrics: no row
+    chosen_md = (sweep / "table1_val_chosen.md").read_text()
+    assert table_row(chosen_md, "After Refine. (t=0.3)")[:3] == ["0.850 (–)", "0.650 (–)", "0.750 (–)"]
+    assert table_row(chosen_md, "Before Refine. (t=0.5)")[2] == "0.650 (–)"
+    assert table_row(chosen_md, "Baseline: category prior (t=0.2)")[2] == "0.470 (–)"
+
+
 def test_two_jobs_of_one_role_are_refused(tmp_path):
     after = block({"car": 0.5}, 0.5, 0.5)
     sweep = sweep_of(tmp_path, ["car"], after, after)
@@ -272,7 +296,9 @@ def test_every_sweep_job_composes_with_its_role(compose_psvh):
     for name in ABLATIONS:
         cfg = compose_psvh("+sweep=ablations", f"ablation={name}")
         assert (cfg.stage.name, cfg.ablation.name, cfg.sweep_job) == ("finetune", name, "ablation")
-    assert ablations.evaluation_names() == ["sim_to_real", "table2_images"]
+    assert ablations.evaluation_names() == ["baselines", "sim_to_real", "table2_images"]
+    base = compose_psvh("+sweep/eval=baselines")
+    assert (base.stage.name, base.ablation.name, base.sweep_job, base.baselines) == ("eval", "full", "baselines", True)
     images = compose_psvh("+sweep/eval=table2_images")
     assert (images.stage.name, images.ablation.name, images.sweep_job) == ("eval", "full", "table2_images")
     assert images.data.test_background == "images" and not images.test_data
@@ -320,18 +346,22 @@ def test_smoke_sweep_end_to_end(tmp_path, monkeypatch, in_process, tiny_override
     assert ablations.main([*quiet, "callbacks=none", "logger=none", "trainer.limit_val_batches=0",
                            "training.checkpoint_every_n_steps=1000",
                            "hydra.sweeper.params.ablation='full,no_finetune'"]) == 0
-    assert [args[0] for args in in_process] == ["-m", "+sweep/eval=sim_to_real", "+sweep/eval=table2_images"]
+    assert [args[0] for args in in_process] == ["-m", "+sweep/eval=baselines", "+sweep/eval=sim_to_real",
+                                                "+sweep/eval=table2_images"]
     latest = tmp_path / "ablations" / "latest"
     sweep = ablations.collect(latest)
     assert sorted(sweep.ablations) == ["full", "no_finetune"]
-    assert sorted(sweep.evaluations) == ["sim_to_real", "table2_images"]
-    for name in ("table1", "table2", "table3", "sim_to_real"):
+    assert sorted(sweep.evaluations) == ["baselines", "sim_to_real", "table2_images"]
+    for name in ("table1", "table1_val_chosen", "table2", "table3", "sim_to_real"):
         assert (latest / f"{name}.md").is_file() and (latest / f"{name}.csv").is_file()
     assert (latest / "iou_before_after.png").is_file() and (latest / "gain_vs_pose.png").is_file()
     table1 = (latest / "table1.md").read_text()
     assert "| Refine. w/o end-to-end |" in table1 and "| Refine. w/o H |" not in table1
+    for label in ablations.BASELINE_ROWS:  # scored on the same test images as the model
+        assert f"| {label} |" in table1
     assert "Not in this sweep (rows left out): gt_hull, no_hull, no_prob_maps." in table1
     full, real = sweep.ablations["full"], sweep.evaluations["sim_to_real"]
+    assert sweep.evaluations["baselines"]["protocol"] == full["protocol"]
     assert real["protocol"]["categories"] == ["car", "chair"]           # the tiny set's, both in the real tree
     assert real["protocol"]["dataset_root"] != full["protocol"]["dataset_root"]
     assert real["checkpoints"] == full["checkpoints"]                    # full's chain, found by its stage keys

@@ -31,11 +31,11 @@ draws the plots; this package re-exports their names.
 from psvh.ablations.driver import (DECLARED, REAL_R2N2, evaluation_names, evaluation_overrides, main, point_latest,
                                    real_categories)
 from psvh.ablations.figures import figures
-from psvh.ablations.tables import (MEAN_NOTE, PAPER_COLUMNS, PAPER_TABLE1, PAPER_TABLE2, PAPER_TABLE3, ROW_SOURCE, Row,
-                                   Sweep, categories_of, collect, table_specs, tables, write_table)
+from psvh.ablations.tables import (BASELINE_ROWS, MEAN_NOTE, PAPER_COLUMNS, PAPER_TABLE1, PAPER_TABLE2, PAPER_TABLE3,
+                                   ROW_SOURCE, Row, Sweep, categories_of, collect, table_specs, tables, write_table)
 from psvh.compose import CONF_DIR
 
-__all__ = ["CONF_DIR", "DECLARED", "MEAN_NOTE", "PAPER_COLUMNS", "PAPER_TABLE1", "PAPER_TABLE2", "PAPER_TABLE3",
+__all__ = ["BASELINE_ROWS", "CONF_DIR", "DECLARED", "MEAN_NOTE", "PAPER_COLUMNS", "PAPER_TABLE1", "PAPER_TABLE2", "PAPER_TABLE3",
            "REAL_R2N2", "ROW_SOURCE", "Row", "Sweep", "categories_of", "collect", "evaluation_names",
            "evaluation_overrides", "figures", "main", "point_latest", "real_categories", "table_specs", "tables",
            "write_table"]

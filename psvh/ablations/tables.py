@@ -32,6 +32,12 @@ ROW_SOURCE = {"Before Refine.": ("full", "before"), "After Refine.": ("full", "a
               "Refine. w/o H": ("no_hull", "after"), "Refine. w. GT H": ("gt_hull", "after"),
               "Refine. w/o 2 prob.maps": ("no_prob_maps", "after"),
               "Refine. w/o end-to-end": ("no_finetune", "after")}
+# Table 1's baseline rows (psvh.evaluation.baselines; metrics.json "baselines" of the sweep's baselines job)
+BASELINE_ROWS = {"Baseline: category prior": "category_prior",
+                 "Baseline: image retrieval": "image_retrieval",
+                 "Oracle: nearest training shape": "nearest_shape_oracle",
+                 "Hull alone (pred. S, pose)": "hull_predicted",
+                 "Hull alone (GT S, pose)": "hull_gt"}
 MEAN_NOTE = ("Mean = mean of the per-category means (the paper's); per-sample mean (Pix2Vox's \"overall\"): "
              "{}.")
 # a table row, as a metrics.json block holds it: {"per_category": {name: value or None}, "mean": mean of the
@@ -168,6 +174,20 @@ def collect(sweep_dir: Path) -> Sweep:
     return sweep
 
 
+def val_chosen_rows(results: dict[str, dict], baselines: dict | None) -> dict[str, Row]:
+    """Table 1's rows at their val-chosen thresholds (``val_chosen`` in metrics.json), labelled with the threshold."""
+    rows = {}
+    for label, (a, which) in ROW_SOURCE.items():
+        block = results.get(a, {}).get("val_chosen", {}).get("iou_before" if which == "before" else "iou_after")
+        if block is not None:
+            rows[f"{label} (t={block['threshold']:.1f})"] = _block_row(block["test"], results[a]["run_dir"])
+    for label, name in BASELINE_ROWS.items():
+        block = (baselines or {}).get("baselines", {}).get(name, {}).get("val_chosen")
+        if block is not None:
+            rows[f"{label} (t={block['threshold']:.1f})"] = _block_row(block["test"], baselines["run_dir"])
+    return rows
+
+
 def table_specs(sweep: Sweep) -> list[dict]:
     """The tables of a sweep, each as :func:`write_table`'s arguments (less the folder)."""
     results = sweep.ablations
@@ -185,8 +205,22 @@ def table_specs(sweep: Sweep) -> list[dict]:
     absent = sorted(named - set(results))
     if absent:  # a narrowed sweep, e.g. hydra.sweeper.params.ablation='full,no_hull'
         note += f" Not in this sweep (rows left out): {', '.join(absent)}."
+    baselines = sweep.evaluations.get("baselines")
+    if baselines is not None:  # the same test images: the rows below the method's tell recognition from reconstruction
+        categories_of({"full": full, "baselines": baselines})
+        table1 |= {label: _block_row(baselines["baselines"][name]["iou"]["0.4"], baselines["run_dir"])
+                   for label, name in BASELINE_ROWS.items() if name in baselines["baselines"]}
+        note += (" Baselines: the category's voxel-wise mean training shape; the GT shape of the nearest training "
+                 "view in stage 1's V-Net features (no GT at test time); the oracle picks the training shape of best "
+                 "IoU with the GT (an upper bound of any retrieval); the PSVH layer's hull H alone.")
     specs = [dict(name="table1", title="Table 1: shape IoU", columns=columns, rows=table1, paper=PAPER_TABLE1,
                   note=note)]
+    chosen = val_chosen_rows(results, baselines)
+    if chosen:
+        specs.append(dict(name="table1_val_chosen", title="Table 1 at thresholds chosen on val", columns=columns,
+                          rows=chosen, paper={}, note="Shape IoU on test, each row at the occupancy threshold (t) "
+                          "that maximises its mean IoU on the val split (ties: 0.4); the test split never enters "
+                          "the choice. Pix2Vox reports the best of 0.2–0.5; the paper and Table 1 use 0.4."))
     pose, sil = full["test"]["pose"], full["test"]["silhouette_iou"]
     table3 = {"Rotation error (°)": _pose_row(pose, "rotation", "deg", where),
               "Rotation error, median (°)": _median_row(pose, "rotation", "deg"),

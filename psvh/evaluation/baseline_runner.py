@@ -140,3 +140,22 @@ def _score_hulls(test: R2N2Views, hull: nn.Module, source: str, silhouette_and_p
             silhouette, pose = silhouette_and_pose(batch["image"], batch["category"])
         metric.update(hull_predictions(silhouette, pose, batch["K"], hull), batch["voxels"][:, 0], batch["category"])
     return iou_blocks(torch.zeros(0), torch.zeros(0), torch.zeros(0, dtype=torch.long), names, metric=metric)
+
+
+def baseline_metrics(test_datamodule, val_datamodule, coarse_model: nn.Module, model: nn.Module) -> dict:
+    """metrics.json's ``baselines`` block: ``{name: {"iou": blocks, "val_chosen": {...}}}`` for every baseline,
+    retrieval in the feature space of ``coarse_model``'s V-Net (stage 1, as Table 1's Before row), the predicted
+    hull from ``model``'s S-Net and P-Net through its own PSVH layer. ``val_chosen`` (the threshold chosen on
+    ``val_datamodule``'s val split, :mod:`psvh.evaluation.thresholds`) is left out without a val split."""
+    from psvh.evaluation.baselines import predicted_silhouette_and_pose, vnet_features
+    from psvh.evaluation.thresholds import val_chosen
+
+    kwargs = dict(features=vnet_features(coarse_model), silhouette_and_pose=predicted_silhouette_and_pose(model),
+                  hull=model.hull)
+    test = run_baselines(test_datamodule, **kwargs)
+    val = run_baselines(val_datamodule, **kwargs) if val_datamodule is not None else None
+    out = {name: {"iou": blocks} for name, blocks in test.iou.items()}
+    if val is not None:
+        for name, entry in out.items():
+            entry["val_chosen"] = val_chosen(val.iou[name], entry["iou"])
+    return out
