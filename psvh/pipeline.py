@@ -198,9 +198,9 @@ def evaluation_datamodule(cfg: DictConfig, datamodule, **fields):
     ``test_split="val"``) merged over ``cfg.data`` (stage keys hash ``data`` only, so the chain trained on
     ``data`` is found and reused). Test data with its own ``root`` is read, never generated into, unless
     ``test_data.generate`` says otherwise."""
+    if not cfg.get("test_data") and set(fields) <= {"test_split"}:  # the same data: its datasets, nothing read again
+        return datamodule.with_test_split(fields["test_split"]) if fields else datamodule
     overrides = {**(cfg.get("test_data") or {}), **fields}
-    if not overrides:
-        return datamodule
     merged = OmegaConf.merge(OmegaConf.to_container(cfg.data, resolve=True), overrides)
     if "root" in overrides and "generate" not in overrides:
         merged.generate = None

@@ -122,6 +122,12 @@ def test_training_losses_match_reference(tiny_overrides, tmp_path):
 
 
 def test_smoke_metrics_match_reference(tmp_path):
+    recorded = REFERENCE / "smoke_metrics.json"
+    if not RECORD and recorded.is_file():  # skip before training when this CPU is not the recording one
+        expected_fingerprint = json.loads(recorded.read_text())["fingerprint"]
+        if cpu_fingerprint() != expected_fingerprint:
+            pytest.skip(f"trained metrics are compared on the CPU that recorded them ({expected_fingerprint}); "
+                        f"this is {cpu_fingerprint()}: the stage-key and training-loss references still apply")
     run_dir = _run("+stage=finetune", "experiment=smoke", "trainer.precision=32-true", "callbacks=none",
                    "logger=none", root=tmp_path)
     metrics = json.loads((run_dir / "metrics.json").read_text())
@@ -129,8 +135,6 @@ def test_smoke_metrics_match_reference(tmp_path):
                 "split_sha256_12": metrics["protocol"]["split_sha256_12"]}
     expected = _compare_or_record("smoke_metrics.json", measured)
     assert measured["split_sha256_12"] == expected["split_sha256_12"], "the smoke dataset's split changed"
-    if measured["fingerprint"] != expected["fingerprint"]:
-        pytest.skip(f"trained metrics are compared on the CPU that recorded them ({expected['fingerprint']}); this "
-                    f"is {measured['fingerprint']}: the stage-key and training-loss references still apply")
+    assert measured["fingerprint"] == expected["fingerprint"]
     assert_close({k: measured[k] for k in ("test", "before_refine")},
                  {k: expected[k] for k in ("test", "before_refine")}, rtol=0.0, atol=1e-5, what="smoke metrics")

@@ -23,6 +23,7 @@ from psvh.data.generate import generate_dataset
 
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = ["experiment=smoke", "callbacks=none", "logger=none"]
+SHORT_COARSE = ["training.coarse.max_steps=3", "training.coarse.val_check_interval=3"]  # a trained coarse, quickly
 
 
 def psvh_run(*args: str, output_root: Path, timeout: float = 300, **popen) -> subprocess.CompletedProcess:
@@ -140,7 +141,7 @@ def test_sigkill_mid_stage_resumes_from_last_checkpoint(tmp_path):
 
 
 def test_same_seed_gives_identical_metrics(tmp_path):
-    args = ["+stage=refine", *SMOKE]
+    args = ["+stage=refine", *SMOKE, *SHORT_COARSE, "training.refine.max_steps=2", "training.refine.val_check_interval=2"]
     first = psvh_run(*args, "hydra.run.dir=" + str(tmp_path / "run1"), output_root=tmp_path)
     assert first.returncode == 0, first.stderr[-2000:]
     shutil.rmtree(tmp_path / "stages")  # retrain everything, same paths, same seed
@@ -197,7 +198,7 @@ def test_error_unwritable_output(tmp_path):
 
 
 def test_error_checkpoint_of_another_preset(tmp_path):
-    first = psvh_run("+stage=coarse", *SMOKE, "evaluate=false", output_root=tmp_path)
+    first = psvh_run("+stage=coarse", *SMOKE, *SHORT_COARSE, "evaluate=false", output_root=tmp_path)
     assert first.returncode == 0, first.stderr[-2000:]
     ckpt = next((tmp_path / "stages").glob("coarse-*/final.ckpt"))
     text = _one_line_error(psvh_run("+stage=eval", *SMOKE, f"stage.ckpt={ckpt}", "model=paper",

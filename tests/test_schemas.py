@@ -20,7 +20,6 @@ from psvh.config import (AblationConfig, ConfigError, EvalStageConfig, HullConfi
                          trained_nets, upstream_of)
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
-REFERENCE_KEYS = Path(__file__).resolve().parent / "reference" / "stage_keys.json"
 OLD_CHAIN = ("coarse", "refine", "finetune")  # the tuple psvh.pipeline held before the chain moved into config
 ABLATIONS = sorted(p.stem for p in (CONF / "ablation").glob("*.yaml"))
 PATHS = ("paths.output_root=/o", "paths.output_dir=/o/r", "paths.cache_dir=/psvh-cache")
@@ -268,19 +267,3 @@ def test_a_new_stage_is_one_yaml_file(conf_copy):
     module = build_module(cfg, "polish", ["car"])
     assert module.stage_key == stage_key(cfg, "polish")
     assert [g["name"] for g in module.configure_optimizers()["optimizer"].param_groups] == list(cfg.stage.trains)
-
-
-# ------------------------------------------------------------------ no behaviour change: the stage keys
-def test_stage_keys_and_chains_match_the_reference():
-    """``tests/reference/stage_keys.json`` holds the keys of the code before the typed config, for the same
-    override sets: the chain read from config, psvh.pipeline.stage_key on the typed nodes, same result."""
-    from psvh.pipeline import stage_key
-
-    if not REFERENCE_KEYS.is_file():
-        pytest.skip(f"{REFERENCE_KEYS} is absent")
-    reference = json.loads(REFERENCE_KEYS.read_text())
-    assert len(reference) == 25
-    for overrides, want in reference.items():
-        cfg = _compose("+stage=finetune", *overrides.split())
-        got = {"chain": stage_chain(cfg)} | {s: stage_key(cfg, s) for s in OLD_CHAIN}
-        assert got == want, overrides

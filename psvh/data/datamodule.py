@@ -10,6 +10,7 @@ an ``UnrepeatedDistributedSampler`` so every image is evaluated exactly once (sh
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import logging
@@ -275,6 +276,16 @@ class R2N2DataModule(L.LightningDataModule):
 
     def test_dataloader(self) -> DataLoader:
         return self._loader("test", shuffle=False)
+
+    def with_test_split(self, split: str) -> "R2N2DataModule":
+        """This (set-up) data module serving its ``split`` ("val") as the test split: the same datasets, nothing
+        read again; e.g. to choose thresholds on val (:mod:`psvh.evaluation.thresholds`)."""
+        if split not in self.datasets:
+            raise R2N2Error(f"{self.root}: no '{split}' split to evaluate on (data.test_split={self.test_split})")
+        other = copy.copy(self)
+        other.datasets = dict(self.datasets, test=self.datasets[split])
+        other.test_split = split
+        return other
 
     def protocol(self) -> dict:
         """What the test numbers were measured on (written into metrics.json)."""
