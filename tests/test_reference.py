@@ -106,12 +106,15 @@ def _run(*args: str, root: Path) -> Path:
     return run_dir
 
 
-def test_training_losses_match_reference(tiny_overrides, tmp_path):
+def test_training_losses_match_reference(tiny_overrides, compose_psvh, tmp_path):
+    from psvh.pipeline import run_pipeline
+
     steps = [f"training.{s}.{k}=3" for s in ("coarse", "refine", "finetune") for k in ("max_steps",
                                                                                        "val_check_interval")]
     tiny = [o for o in tiny_overrides if "callbacks." not in o]  # no callbacks at all
-    run_dir = _run("+stage=finetune", *tiny, *steps, "trainer.precision=32-true", "callbacks=none",
-                   "evaluate=false", root=tmp_path)
+    run_dir = tmp_path / "run"
+    run_pipeline(compose_psvh("+stage=finetune", *tiny, *steps, "trainer.precision=32-true", "callbacks=none",
+                              "evaluate=false", output_root=tmp_path, output_dir=run_dir))
     losses = {}
     for stage in ("coarse", "refine", "finetune"):
         rows = list(csv.DictReader((run_dir / "logs" / stage / "metrics.csv").open()))

@@ -23,7 +23,6 @@ from psvh.data.generate import generate_dataset
 
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = ["experiment=smoke", "callbacks=none", "logger=none"]
-SHORT_COARSE = ["training.coarse.max_steps=3", "training.coarse.val_check_interval=3"]  # a trained coarse, quickly
 
 
 def psvh_run(*args: str, output_root: Path, timeout: float = 300, **popen) -> subprocess.CompletedProcess:
@@ -140,17 +139,20 @@ def test_sigkill_mid_stage_resumes_from_last_checkpoint(tmp_path):
     assert killed_at <= 30
 
 
-def test_same_seed_gives_identical_metrics(tmp_path):
-    args = ["+stage=refine", *SMOKE, *SHORT_COARSE, "training.refine.max_steps=2", "training.refine.val_check_interval=2"]
-    first = psvh_run(*args, "hydra.run.dir=" + str(tmp_path / "run1"), output_root=tmp_path)
-    assert first.returncode == 0, first.stderr[-2000:]
-    shutil.rmtree(tmp_path / "stages")  # retrain everything, same paths, same seed
-    second = psvh_run(*args, "hydra.run.dir=" + str(tmp_path / "run2"), output_root=tmp_path)
-    assert second.returncode == 0, second.stderr[-2000:]
-    a = (tmp_path / "run1" / "metrics.json").read_text()
-    b = (tmp_path / "run2" / "metrics.json").read_text()
-    assert json.loads(a)["test"]["iou_after"]["0.4"]["mean"] is not None  # coarse and refine both retrained
-    assert a == b
+def test_same_seed_gives_identical_metrics(tmp_path, compose_psvh, tiny_overrides):
+    from psvh.pipeline import run_pipeline
+
+    steps = ["training.coarse.max_steps=3", "training.coarse.val_check_interval=3", "training.refine.max_steps=2",
+             "training.refine.val_check_interval=2", "callbacks=none", "logger=none"]
+    tiny = [o for o in tiny_overrides if "callbacks" not in o and "max_steps" not in o and "val_check" not in o]
+    texts = []
+    for run in ("run1", "run2"):
+        cfg = compose_psvh("+stage=refine", *tiny, *steps, output_root=tmp_path, output_dir=tmp_path / run)
+        run_pipeline(cfg)
+        texts.append((tmp_path / run / "metrics.json").read_text())
+        shutil.rmtree(tmp_path / "stages")  # retrain everything, same paths, same seed
+    assert json.loads(texts[0])["test"]["iou_after"]["0.4"]["mean"] is not None  # coarse and refine both trained
+    assert texts[0] == texts[1]
 
 
 @pytest.mark.parametrize("pose", [[0.3, 0.9, 0.5, 0.0, 0.0, -2.0], [0.3, 0.9, 0.5, 0.0, 0.0, 0.0],
@@ -197,10 +199,11 @@ def test_error_unwritable_output(tmp_path):
     assert "output" in text.lower() and str(root) in text
 
 
-def test_error_checkpoint_of_another_preset(tmp_path):
-    first = psvh_run("+stage=coarse", *SMOKE, *SHORT_COARSE, "evaluate=false", output_root=tmp_path)
-    assert first.returncode == 0, first.stderr[-2000:]
+def test_error_checkpoint_of_another_preset(tmp_path, compose_psvh, tiny_overrides):
+    from psvh.pipeline import ConfigError, run_pipeline
+
+    run_pipeline(compose_psvh("+stage=coarse", *tiny_overrides, "evaluate=false", output_root=tmp_path))
     ckpt = next((tmp_path / "stages").glob("coarse-*/final.ckpt"))
-    text = _one_line_error(psvh_run("+stage=eval", *SMOKE, f"stage.ckpt={ckpt}", "model=paper",
-                                    output_root=tmp_path))
-    assert "model=cpu" in text and "model=paper" in text
+    cfg = compose_psvh("+stage=eval", *tiny_overrides, f"stage.ckpt={ckpt}", "model=paper", output_root=tmp_path)
+    with pytest.raises(ConfigError, match="trained with model=cpu, but this run asks for model=paper"):
+        run_pipeline(cfg)  # psvh.run prints a ConfigError as one line (test_error_missing_dataset_root)
