@@ -67,7 +67,8 @@ def tiny_overrides(tiny_r2n2: Path) -> list[str]:
             "training.refine.max_steps=1", "training.refine.val_check_interval=1",
             "training.finetune.max_steps=1", "training.finetune.val_check_interval=1",
             "trainer.limit_val_batches=1", "trainer.log_every_n_steps=1", "+trainer.enable_progress_bar=false",
-            "~callbacks.progress_bar", "callbacks.rerun.num_samples=2"]
+            "~callbacks.progress_bar", "callbacks.rerun.num_samples=2",
+            "choose_thresholds_on_val=false"]  # two extra evaluations per run; tests of it turn it on
 
 
 @pytest.fixture(scope="session")

@@ -56,7 +56,7 @@ def chain(tmp_path_factory, compose_psvh, tiny_overrides):
     def compose(*overrides: str, run: str = "run1"):
         return compose_psvh(*tiny_overrides, *overrides, output_root=root, output_dir=root / "runs" / run)
 
-    cfg = compose("+stage=finetune")
+    cfg = compose("+stage=finetune", "choose_thresholds_on_val=true")
     metrics = run_pipeline(cfg)
     run_dir = Path(cfg.paths.output_dir)
     stages = {s: stage_dir(cfg, s) for s in CHAIN}

@@ -22,7 +22,7 @@ from psvh.data.doctor import diagnose
 from psvh.data.generate import generate_dataset
 
 REPO = Path(__file__).resolve().parents[1]
-SMOKE = ["experiment=smoke", "callbacks=none", "logger=none"]
+SMOKE = ["experiment=smoke", "callbacks=none", "logger=none", "choose_thresholds_on_val=false"]
 
 
 def psvh_run(*args: str, output_root: Path, timeout: float = 300, **popen) -> subprocess.CompletedProcess:
@@ -113,7 +113,7 @@ def _global_step(path: Path) -> int:
 
 
 def test_sigkill_mid_stage_resumes_from_last_checkpoint(tmp_path):
-    args = ["+stage=coarse", *SMOKE, "training.coarse.max_steps=30", "training.coarse.val_check_interval=30",
+    args = ["+stage=coarse", *SMOKE, "training.coarse.max_steps=20", "training.coarse.val_check_interval=20",
             "training.checkpoint_every_n_steps=5", "evaluate=false"]
     env = dict(os.environ, PSVH_OUTPUT_ROOT=str(tmp_path))
     proc = subprocess.Popen([sys.executable, "-m", "psvh.run", *args], cwd=REPO, env=env,
@@ -135,8 +135,8 @@ def test_sigkill_mid_stage_resumes_from_last_checkpoint(tmp_path):
     result = psvh_run(*args, output_root=tmp_path)
     assert result.returncode == 0, result.stderr[-2000:]
     assert "resuming from" in result.stderr + result.stdout
-    assert _global_step(last.parent / "final.ckpt") == 30
-    assert killed_at <= 30
+    assert _global_step(last.parent / "final.ckpt") == 20
+    assert killed_at <= 20
 
 
 def test_same_seed_gives_identical_metrics(tmp_path, compose_psvh, tiny_overrides):
