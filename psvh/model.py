@@ -18,15 +18,15 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Literal, NamedTuple
+from typing import NamedTuple
 
 import torch
 from torch import Tensor, nn
 
+from psvh.config import HullSource
 from psvh.hull import VisualHull
 from psvh.nets.blocks import channels_last_
 
-HullSource = Literal["gt", "predicted", "none"]
 NETS = ("vnet", "snet", "pnet", "rnet")
 # nets a stage's checkpoint holds trained, for configs stored before the stages declared it (`trains`)
 _TRAINED_BEFORE_STAGE_FILES = {"coarse": ("vnet", "snet", "pnet")}

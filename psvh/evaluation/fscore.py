@@ -46,8 +46,9 @@ from skimage.measure import marching_cubes
 from torch import Tensor
 from torchmetrics import Metric
 
-from psvh.evaluation.metrics import (DEFAULT_VOXEL_THRESHOLDS, _check_category, _check_probability_values,
-                                     _check_spatial, _masked_mean, check_categories_and_thresholds)
+from psvh.evaluation.common import (_check_category, _check_probability_values, _check_spatial, _masked_mean,
+                                    check_categories_and_thresholds)
+from psvh.evaluation.iou import DEFAULT_VOXEL_THRESHOLDS
 
 FSCORE_DISTANCE = 0.01          # 1 % of the grid's side
 FSCORE_NUM_POINTS = 8192        # as the field's code (what3d / Pix2Vox++-style evaluations)

@@ -24,13 +24,7 @@ threshold the ``(C,)``/``(T,)`` entries come back as 0-d tensors.
 """
 
 
-from psvh.evaluation.common import (  # noqa: F401  (the private checks: psvh.evaluation.fscore imports them here)
-    _check_category,
-    _check_probability_values,
-    _check_spatial,
-    _masked_mean,
-    check_categories_and_thresholds,
-)
+from psvh.evaluation.common import check_categories_and_thresholds
 from psvh.evaluation.iou import (
     DEFAULT_VOXEL_THRESHOLDS,
     R2N2_VOXEL_THRESHOLD,

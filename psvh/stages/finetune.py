@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from psvh.model import HullSource
+from psvh.config import HullSource
 from psvh.stages.losses import angle_bin_ce, occupancy_bce, pose_l1
 from psvh.stages.training import TrainingStage
 

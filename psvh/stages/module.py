@@ -13,10 +13,11 @@ import lightning as L
 import torch
 from torch import Tensor
 
+from psvh.config import HullSource
 from psvh.evaluation.evaluator import PER_SAMPLE_COLUMNS, Evaluator, probabilities
 from psvh.evaluation.metrics import DEFAULT_VOXEL_THRESHOLDS
 from psvh.geometry import pose_to_rt
-from psvh.model import HullSource, PSVHModel
+from psvh.model import PSVHModel
 
 
 class ReconstructionModule(L.LightningModule):

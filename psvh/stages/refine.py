@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import torch
 
-from psvh.model import HullSource
+from psvh.config import HullSource
 from psvh.stages.losses import occupancy_bce
 from psvh.stages.training import TrainingStage
 
