@@ -16,7 +16,7 @@ import torch
 from psvh.compose import output_root
 from psvh.predict.checkpoint import NO_MODEL, default_checkpoint
 from psvh.predict.images import expand_inputs
-from psvh.predict.reconstruct import predict_images
+from psvh.predict.reconstruct import CROPS, predict_images
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -28,7 +28,11 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--ckpt", type=Path, help="checkpoint (default: newest finetune, else refine, final.ckpt)")
     parser.add_argument("--out", type=Path, help="output folder (default: outputs/predictions/<timestamp>)")
     parser.add_argument("--bbox", type=int, nargs=4, metavar=("X0", "Y0", "X1", "Y1"),
-                        help="object box in original pixels (x1, y1 exclusive), applied to every image")
+                        help="object box in original pixels (x1, y1 exclusive), applied to every image; "
+                             "overrides --crop")
+    parser.add_argument("--crop", choices=CROPS, default="auto",
+                        help="auto (default): a square around the object found by its alpha, else by a first "
+                             "S-Net pass, with R2N2's margin; centre: the largest centred square")
     parser.add_argument("--focal", type=float, metavar="F",
                         help="focal length in pixels of the ORIGINAL image (default: training field of view)")
     parser.add_argument("--batch-size", type=int, default=16)
@@ -103,10 +107,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"model: {ckpt}")
     started = time.perf_counter()
     result = predict_images(paths, model, out_dir, hull=hull, refine=stage != "coarse", bbox=args.bbox,
-                            focal=args.focal, batch_size=args.batch_size, threshold=args.threshold,
+                            focal=args.focal, crop=args.crop, batch_size=args.batch_size, threshold=args.threshold,
                             category=category, device=device)
     for name, info in result["written"].items():
-        print(f"  {name}: {info['faces']} faces, {info['voxels']} voxels ≥ {args.threshold}  ({info['source']})")
+        print(f"  {name}: {info['faces']} faces, {info['voxels']} voxels ≥ {args.threshold}, crop "
+              f"{info['crop']} {info['crop_box']}  ({info['source']})")
     print(f"wrote {len(result['written'])} of {len(paths)} reconstructions to {out_dir} in "
           f"{time.perf_counter() - started:.1f} s (per image: .obj .binvox _voxels.npy _silhouette.png "
           f"_pose.json; all: {'predictions.rrd' if result['rrd'] else 'no .rrd, rerun-sdk absent'})")

@@ -5,6 +5,10 @@ image as a viewer shows it. RGBA / LA / palette-with-transparency images are com
 training renderings are; grey and 16-bit images become 3 equal channels. The square fed to the network is the
 largest centred square (or the ``bbox`` box, padded with white to a square around its centre), resized to
 128×128 (bicubic, antialiased). The camera assumption is stated in :mod:`psvh.predict`.
+
+:func:`read_photo` reads a file once (RGB on white, and its alpha where it has one); :func:`prepare` makes one
+network input of it for a given box, so the automatic crop (:mod:`psvh.predict.autocrop`) reads each file once
+for its two passes; :func:`load_image` is both.
 """
 
 from __future__ import annotations
@@ -21,6 +25,9 @@ from psvh.geometry import crop_intrinsics, intrinsics_matrix, r2n2_intrinsics, r
 
 INPUT_SIZE = 128
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+PREVIEW_SIDE = 512  # longer side (px) of the copy of the photo kept for the Rerun recording
+ALPHA_MODES = ("RGBA", "LA", "PA", "La", "RGBa")
+CROP_METHODS = ("alpha", "silhouette", "bbox", "centre")
 
 
 class ImageError(ValueError):
@@ -40,7 +47,7 @@ def to_rgb_on_white(image: Image.Image) -> Image.Image:
         image = Image.fromarray(np.clip(a / peak * 255.0 + 0.5, 0, 255).astype(np.uint8), "L")
     if image.mode == "P" and "transparency" in image.info:
         image = image.convert("RGBA")
-    if image.mode in ("RGBA", "LA", "PA", "La", "RGBa"):
+    if image.mode in ALPHA_MODES:
         rgba = image.convert("RGBA")
         white = Image.new("RGBA", rgba.size, (255, 255, 255, 255))
         return Image.alpha_composite(white, rgba).convert("RGB")
@@ -67,41 +74,75 @@ def square_box(width: int, height: int, bbox: tuple[int, int, int, int] | None) 
 class Prepared:
     """A preprocessed input. image: (3, 128, 128) float32 RGB in [0, 1]; K: (3, 3) float32 intrinsics of that
     128² image (pixels); crop_box: [x0, y0, x1, y1] of the square in original pixels; size: original (W, H);
-    bbox: the ``bbox`` given, or None."""
+    bbox: the ``bbox`` given, or None; crop_method: how the square was chosen (one of :data:`CROP_METHODS`);
+    object_box: the object's box in original pixels the square was made around (the ``bbox``, or the alpha /
+    silhouette box; None for ``centre``); preview: uint8 (h, w, 3) copy of the photo, longer side ≤
+    :data:`PREVIEW_SIDE`, ``preview_scale`` = its width / W (None: not kept). Boxes: x1/y1 exclusive."""
 
     image: torch.Tensor
     K: torch.Tensor
     crop_box: list[int]
     size: tuple[int, int]
     bbox: list[int] | None = field(default=None)
+    crop_method: str = "centre"
+    object_box: list[int] | None = None
+    preview: np.ndarray | None = field(default=None, repr=False, compare=False)
+    preview_scale: float = 1.0
 
 
-def _read_rgb(path: Path) -> Image.Image:
+@dataclass
+class Photo:
+    """A file read once: ``rgb`` the RGB image composited on white (EXIF orientation applied), ``alpha``
+    (H, W) uint8 where the file has transparency (else None)."""
+
+    path: Path
+    rgb: Image.Image
+    alpha: np.ndarray | None = None
+    _preview: tuple | None = field(default=None, init=False, repr=False, compare=False)
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return self.rgb.size
+
+    def preview(self) -> tuple[np.ndarray, float]:
+        """uint8 (h, w, 3) copy of ``rgb``, longer side ≤ :data:`PREVIEW_SIDE`, and its scale h / H (once)."""
+        if self._preview is None:
+            width, height = self.rgb.size
+            scale = min(1.0, PREVIEW_SIDE / max(width, height))
+            small = self.rgb if scale == 1.0 else self.rgb.resize(
+                (max(1, round(width * scale)), max(1, round(height * scale))), Image.Resampling.BILINEAR)
+            self._preview = (np.asarray(small), small.size[0] / width)
+        return self._preview
+
+
+def read_photo(path: str | os.PathLike) -> Photo:
+    """Read ``path`` (EXIF orientation applied) into a :class:`Photo`. Raises :class:`ImageError` naming it."""
+    path = Path(path)
     try:
         with Image.open(path) as raw:
             raw.load()
-            return to_rgb_on_white(ImageOps.exif_transpose(raw))
+            image = ImageOps.exif_transpose(raw)
+            alpha = None
+            if image.mode in ALPHA_MODES or (image.mode == "P" and "transparency" in image.info):
+                alpha = np.asarray(image.convert("RGBA"))[..., 3].copy()
+            return Photo(path, to_rgb_on_white(image), alpha)
     except (OSError, ValueError, SyntaxError, Image.DecompressionBombError) as exc:
         reason = "no such file" if isinstance(exc, FileNotFoundError) else f"{type(exc).__name__}: {exc}"
         raise ImageError(f"{path}: cannot read image ({reason})") from exc
 
 
-def load_image(path: str | os.PathLike, bbox: tuple[int, int, int, int] | None = None,
-               focal: float | None = None) -> Prepared:
-    """Read ``path``, composite on white, crop to a square and resize to 128². K: the training camera
-    (:func:`training_intrinsics`) without ``focal``; with it (pixels of the original image, principal point at
-    its centre) K follows the crop and the resize.
-
-    Raises :class:`ImageError` naming ``path`` when the file is missing, not an image or corrupt, or ``bbox``
-    does not fit it.
-    """
-    path = Path(path)
-    image = _read_rgb(path)
+def prepare(photo: Photo, bbox: tuple[int, int, int, int] | None = None, focal: float | None = None) -> Prepared:
+    """One 128² network input of ``photo``: the largest centred square, or the square around ``bbox``
+    (original pixels, x1/y1 exclusive; only its pixels kept, the rest of the square white), resized to 128².
+    K: the training camera (:func:`training_intrinsics`) without ``focal``; with it (pixels of the original
+    image, principal point at its centre) K follows the crop and the resize. ``crop_method`` is ``bbox`` or
+    ``centre``; the automatic crop replaces it. Raises :class:`ImageError` when ``bbox`` does not fit."""
+    image = photo.rgb
     width, height = image.size
     try:
         x0, y0, s = square_box(width, height, bbox)
     except ImageError as exc:
-        raise ImageError(f"{path}: {exc}") from None
+        raise ImageError(f"{photo.path}: {exc}") from None
     if bbox is None:
         square = image.crop((x0, y0, x0 + s, y0 + s))
     else:  # only the box's pixels are kept; the rest of the square is white
@@ -117,8 +158,22 @@ def load_image(path: str | os.PathLike, bbox: tuple[int, int, int, int] | None =
     else:
         K = resize_intrinsics(crop_intrinsics(intrinsics_matrix(float(focal), width, height, dtype=torch.float64),
                                               x0, y0), INPUT_SIZE / s)
+    given = None if bbox is None else [int(v) for v in bbox]
+    preview, scale = photo.preview()
     return Prepared(torch.from_numpy(np.ascontiguousarray(array.transpose(2, 0, 1))), K.float(),
-                    [x0, y0, x0 + s, y0 + s], (width, height), None if bbox is None else [int(v) for v in bbox])
+                    [x0, y0, x0 + s, y0 + s], (width, height), given, "centre" if given is None else "bbox", given,
+                    preview, scale)
+
+
+def load_image(path: str | os.PathLike, bbox: tuple[int, int, int, int] | None = None,
+               focal: float | None = None) -> Prepared:
+    """:func:`read_photo` then :func:`prepare`: read ``path``, composite on white, crop to a square (centred, or
+    around ``bbox``) and resize to 128², with its K.
+
+    Raises :class:`ImageError` naming ``path`` when the file is missing, not an image or corrupt, or ``bbox``
+    does not fit it.
+    """
+    return prepare(read_photo(path), bbox, focal)
 
 
 def expand_inputs(items: list[str]) -> list[Path]:

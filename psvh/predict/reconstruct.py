@@ -1,12 +1,16 @@
 """The reconstruction loop: images in batches through :class:`psvh.model.PSVHModel` into writers.
 
-:func:`predict_step` is one batch (the model's forward under ``torch.inference_mode``, results moved to the
-CPU); :func:`predict_images` loads, batches, reports each unreadable image and hands every
-:class:`~psvh.predict.prediction.Prediction` to each writer (:mod:`psvh.predict.writers`).
+:func:`crop_photos` chooses each image's square (``--bbox``, alpha, S-Net's first pass or the centre: the rules
+in :mod:`psvh.predict.autocrop`); :func:`predict_step` is one batch (the model's forward under
+``torch.inference_mode``, results moved to the CPU); :func:`predict_images` loads, batches, reports each
+unreadable image and hands every :class:`~psvh.predict.prediction.Prediction` to each writer
+(:mod:`psvh.predict.writers`).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 import os
 import re
 import sys
@@ -14,14 +18,19 @@ from collections.abc import Sequence
 from contextlib import ExitStack
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from psvh.geometry import pose_to_rt
-from psvh.predict.images import ImageError, Prepared, load_image
+from psvh.predict import autocrop
+from psvh.predict.images import INPUT_SIZE, ImageError, Photo, Prepared, prepare, read_photo
 from psvh.predict.prediction import Prediction
 from psvh.predict.writers import RerunWriter, Writer, default_writers
 
+log = logging.getLogger(__name__)
+
 PHOTO_HULLS = ("predicted", "none")
+CROPS = ("auto", "centre")
 
 
 def safe_names(paths: Sequence[Path]) -> list[str]:
@@ -38,6 +47,60 @@ def safe_names(paths: Sequence[Path]) -> list[str]:
         seen.add(name.lower())
         names.append(name)
     return names
+
+
+def first_pass_silhouettes(model, images: torch.Tensor, device: str | torch.device = "cpu") -> np.ndarray:
+    """S-Net alone on ``images`` (B, 3, 128, 128) in [0, 1] → (B, 128, 128) float32 silhouette probabilities."""
+    with torch.inference_mode():
+        logits = model.snet(images.to(device))
+        return torch.sigmoid(logits.float())[:, 0].cpu().numpy()
+
+
+def crop_photos(model, photos: Sequence[Photo], *, bbox: tuple[int, int, int, int] | None = None,
+                focal: float | None = None, crop: str = "auto",
+                device: str | torch.device = "cpu") -> list[Prepared | ImageError]:
+    """Each photo's network input, with its square chosen by ``bbox`` (for every photo) if given, else by
+    ``crop``: ``centre`` the largest centred square; ``auto`` the square around the object
+    (:mod:`psvh.predict.autocrop`): its alpha box where the alpha is meaningful, else the box of S-Net's
+    silhouette on the whole image (one batched first pass of ``model.snet`` for those photos), with R2N2's
+    margin; the centred square, with a logged warning, where the silhouette is empty. K follows the square as
+    for ``bbox`` (:func:`psvh.predict.images.prepare`). Returns one :class:`Prepared` per photo, or the
+    :class:`ImageError` that photo raised (a ``bbox`` outside it)."""
+    if crop not in CROPS:
+        raise ValueError(f"crop={crop!r}: expected one of {CROPS}")
+    out: list[Prepared | ImageError | None] = [None] * len(photos)
+    boxes: dict[int, tuple[list[int], str]] = {}  # photo index → (object box, method)
+    searched: list[tuple[int, Prepared]] = []
+    for n, photo in enumerate(photos):
+        try:
+            if bbox is not None or crop == "centre":
+                out[n] = prepare(photo, bbox, focal)
+            elif (box := autocrop.alpha_box(photo.alpha)) is not None:
+                boxes[n] = (box, "alpha")
+            else:
+                searched.append((n, prepare(photo, autocrop.first_pass_square(*photo.size))))
+        except ImageError as exc:
+            out[n] = exc
+    if searched:
+        silhouettes = first_pass_silhouettes(model, torch.stack([p.image for _, p in searched]), device)
+        found_boxes, found = autocrop.silhouette_boxes(silhouettes)
+        original = autocrop.input_to_original(found_boxes, np.array([p.crop_box for _, p in searched]),
+                                              np.array([p.size for _, p in searched]), INPUT_SIZE)
+        for (n, _), box, ok in zip(searched, original, found):
+            if ok and (box[2:] > box[:2]).all():
+                boxes[n] = (box.tolist(), "silhouette")
+            else:
+                log.warning("%s: S-Net's first pass found no object (no pixel with p > %s); using the largest "
+                            "centred square (pass --bbox to choose the box)", photos[n].path,
+                            autocrop.SILHOUETTE_THRESHOLD)
+                out[n] = prepare(photos[n], None, focal)
+    if boxes:
+        order = sorted(boxes)
+        squares = autocrop.margin_squares(np.array([boxes[n][0] for n in order]))
+        for n, square in zip(order, squares):
+            prep = prepare(photos[n], tuple(int(v) for v in square), focal)
+            out[n] = dataclasses.replace(prep, bbox=None, crop_method=boxes[n][1], object_box=boxes[n][0])
+    return out
 
 
 def predict_step(model, preps: Sequence[Prepared], sources: Sequence[Path], *, hull: str = "predicted",
@@ -64,19 +127,23 @@ def predict_step(model, preps: Sequence[Prepared], sources: Sequence[Path], *, h
 def predict_images(paths: Sequence[str | os.PathLike], model, out_dir: str | os.PathLike, *,
                    hull: str = "predicted", refine: bool = True,
                    bbox: tuple[int, int, int, int] | None = None, focal: float | None = None,
-                   batch_size: int = 16, threshold: float = 0.4, category: int | None = None,
+                   crop: str = "auto", batch_size: int = 16, threshold: float = 0.4, category: int | None = None,
                    device: str | torch.device = "cpu", progress: bool | None = None,
                    writers: list[Writer] | None = None) -> dict:
     """Reconstruct every image in ``paths`` with ``model`` (a :class:`psvh.model.PSVHModel`; ``hull``:
-    ``predicted`` or ``none``, as the model was trained; ``refine``: V⁺, else V) into ``out_dir``.
+    ``predicted`` or ``none``, as the model was trained; ``refine``: V⁺, else V) into ``out_dir``; each square
+    chosen by ``bbox``, else ``crop`` (``auto`` or ``centre``: :func:`crop_photos`).
 
     ``writers`` default to :func:`psvh.predict.writers.default_writers` at ``threshold``; each is closed at the
-    end, also on error. Returns ``{"written": {name: {"source", "faces", "voxels"}}, "failed": {path: reason},
+    end, also on error. Returns ``{"written": {name: {"source", "faces", "voxels", "crop" (method), "crop_box"}},
+    "failed": {path: reason},
     "rrd": path, or None without a Rerun writer}``; an unreadable image is reported in ``failed`` (and on
     stderr) and the others are still done.
     """
     if batch_size < 1:
         raise ValueError(f"batch_size must be ≥ 1, got {batch_size}")
+    if crop not in CROPS:
+        raise ValueError(f"crop={crop!r}: expected one of {CROPS}")
     if hull not in PHOTO_HULLS:
         raise ValueError(f"hull={hull!r}: photos have no GT silhouette or pose; use 'predicted' (or 'none' for an "
                          "R-Net that reads V only)")
@@ -96,14 +163,23 @@ def predict_images(paths: Sequence[str | os.PathLike], model, out_dir: str | os.
         bar = closing.enter_context(tqdm(total=len(paths), unit="image", desc="psvh predict", file=sys.stderr,
                                          disable=(len(paths) <= batch_size) if progress is None else not progress))
         for start in range(0, len(paths), batch_size):
-            chunk: list[tuple[Path, str, Prepared]] = []
+            read: list[tuple[Path, str, Photo]] = []
             for path, name in zip(paths[start:start + batch_size], names[start:start + batch_size]):
                 try:
-                    chunk.append((path, name, load_image(path, bbox, focal)))
+                    read.append((path, name, read_photo(path)))
                 except ImageError as exc:
                     result["failed"][str(path)] = str(exc)
                     print(f"error: {exc}", file=sys.stderr)
                     bar.update(1)
+            chunk: list[tuple[Path, str, Prepared]] = []
+            preps = crop_photos(model, [r[2] for r in read], bbox=bbox, focal=focal, crop=crop, device=device)
+            for (path, name, _), prep in zip(read, preps):
+                if isinstance(prep, ImageError):
+                    result["failed"][str(path)] = str(prep)
+                    print(f"error: {prep}", file=sys.stderr)
+                    bar.update(1)
+                else:
+                    chunk.append((path, name, prep))
             if not chunk:
                 continue
             predictions = predict_step(model, [c[2] for c in chunk], [c[0] for c in chunk], hull=hull,
@@ -113,6 +189,7 @@ def predict_images(paths: Sequence[str | os.PathLike], model, out_dir: str | os.
                     writer.write(name, prediction)
                 mesh = prediction.mesh(threshold)
                 result["written"][name] = {"source": str(path), "faces": 0 if mesh is None else len(mesh.faces),
-                                           "voxels": int(prediction.occupied(threshold).sum())}
+                                           "voxels": int(prediction.occupied(threshold).sum()),
+                                           "crop": prediction.prep.crop_method, "crop_box": prediction.prep.crop_box}
                 bar.update(1)
     return result

@@ -6,7 +6,8 @@ Per image ``NAME`` in ``out_dir`` (every file written atomically, :mod:`psvh.io`
 - :class:`BinvoxWriter`: ``NAME.binvox``, ``probs ≥ threshold``, header translate −0.5, scale 1 (the unit grid);
 - :class:`VoxelNpyWriter`: ``NAME_voxels.npy``, float32 (D, D, D) probabilities indexed [x, y, z];
 - :class:`SilhouettePngWriter`: ``NAME_silhouette.png``, S-Net's probability, 8-bit grey 128²;
-- :class:`PoseJsonWriter`: ``NAME_pose.json``, Euler angles (deg), 6-D pose, R, t (grid units), K, crop box;
+- :class:`PoseJsonWriter`: ``NAME_pose.json``, Euler angles (deg), 6-D pose, R, t (grid units), K, crop box, how
+  it was chosen (``crop_method``) and the object box it was made around;
 - :class:`RerunWriter`: ``predictions.rrd``, all images in one Rerun recording, renamed into place on close.
 """
 
@@ -96,13 +97,17 @@ class SilhouettePngWriter(Writer):
 
 
 def pose_record(prediction: Prediction, threshold: float) -> dict:
-    """The contents of ``NAME_pose.json``: camera, crop and what ``threshold`` keeps, as plain JSON values."""
+    """The contents of ``NAME_pose.json``: camera, crop and what ``threshold`` keeps, as plain JSON values.
+    ``crop_box``: the square fed to the network, ``crop_method`` how it was chosen (alpha, silhouette, bbox,
+    centre), ``object_box`` the box it was made around (None for centre), ``bbox`` the ``--bbox`` given; all in
+    original pixels, x1/y1 exclusive."""
     prep, pose = prediction.prep, prediction.pose
     mesh = prediction.mesh(threshold)
     return {"source": str(prediction.source), "euler_deg": [float(a) * 360.0 for a in pose[:3]],
             "euler_convention": "R = Rz(θ3)·Rx(θ2)·Ry(θ1), camera x right, y down, z forward (psvh.geometry)",
             "pose": [float(x) for x in pose], "R": prediction.R.tolist(), "t": prediction.t.tolist(),
-            "K": prep.K.tolist(), "crop_box": prep.crop_box, "bbox": prep.bbox, "image_size": list(prep.size),
+            "K": prep.K.tolist(), "crop_box": prep.crop_box, "crop_method": prep.crop_method,
+            "object_box": prep.object_box, "bbox": prep.bbox, "image_size": list(prep.size),
             "threshold": threshold, "occupied_voxels": int(prediction.occupied(threshold).sum()),
             "faces": 0 if mesh is None else int(len(mesh.faces))}
 
@@ -121,7 +126,9 @@ class PoseJsonWriter(Writer):
 class RerunWriter(Writer):
     """Per-image Rerun entities under ``predictions/<name>`` (frames as in :mod:`psvh.callbacks.rerun_logger`):
     ``camera`` (grid ← camera transform + Pinhole) with ``image`` and ``silhouette``, ``voxels`` (probs ≥
-    threshold as Points3D), ``mesh`` (Mesh3D). Recorded into a temp file, renamed to ``path`` on :meth:`close`.
+    threshold as Points3D), ``mesh`` (Mesh3D), and ``input``: the photo (its preview, longer side ≤ 512) with
+    ``input/crop`` (Boxes2D, preview pixels): the square fed to the network, labelled with how it was chosen,
+    and the object box it was made around. Recorded into a temp file, renamed to ``path`` on :meth:`close`.
     Raises ModuleNotFoundError (name ``rerun``) without rerun-sdk."""
 
     def __init__(self, path: str | os.PathLike, threshold: float):
@@ -144,12 +151,26 @@ class RerunWriter(Writer):
         overlay = silhouette_overlay(prediction.silhouette, SILHOUETTE_RGB["silhouette_pred"])
         rec.log(f"{root}/camera/silhouette", rr.Image(overlay, draw_order=1.0), static=True)
         rec.log(f"{root}/voxels", voxel_points(prediction.probs, self.threshold), static=True)
+        self._log_crop(root, prediction.prep)
         mesh = prediction.mesh(self.threshold)
         if mesh is not None:
             rec.log(f"{root}/mesh", rr.Mesh3D(vertex_positions=np.asarray(mesh.vertices, np.float32),
                                               triangle_indices=np.asarray(mesh.faces, np.uint32),
                                               vertex_normals=np.asarray(mesh.vertex_normals, np.float32)),
                     static=True)
+
+    def _log_crop(self, root: str, prep) -> None:
+        """``input`` (the photo's preview) and ``input/crop``: the square and the object box, XYXY."""
+        if prep.preview is None:
+            return
+        rr, s = self.rr, prep.preview_scale
+        self.rec.log(f"{root}/input", rr.Image(prep.preview), static=True)
+        boxes, labels, colours = [prep.crop_box], [f"crop ({prep.crop_method})"], [(255, 200, 0)]
+        if prep.object_box is not None:
+            boxes, labels, colours = boxes + [prep.object_box], labels + ["object"], colours + [(0, 200, 255)]
+        self.rec.log(f"{root}/input/crop", rr.Boxes2D(array=np.asarray(boxes, np.float32) * s,
+                                                      array_format=rr.Box2DFormat.XYXY, labels=labels,
+                                                      colors=colours), static=True)
 
     def close(self) -> None:
         self.rec.flush()

@@ -42,6 +42,7 @@ def test_command_writes_all_files_and_reports_the_bad_one(tmp_path, checkpoint, 
     assert rc == 1
     assert "bad.png" in captured.err and "cannot read image" in captured.err
     assert "wrote 4 of 5" in captured.out
+    assert "cutout: " in captured.out and "crop alpha [1, 21, 118, 138]" in captured.out
     for name in ("noise", "cutout", "grey", "noise_2"):
         for suffix in PER_IMAGE:
             assert (out / f"{name}{suffix}").is_file(), f"{name}{suffix} missing"
@@ -61,7 +62,10 @@ def test_command_writes_all_files_and_reports_the_bad_one(tmp_path, checkpoint, 
         np.testing.assert_allclose(info["euler_deg"], np.asarray(info["pose"][:3]) * 360.0, rtol=1e-6)
         with Image.open(out / f"{name}_silhouette.png") as sil:
             assert sil.mode == "L" and sil.size == (128, 128)
-    assert json.loads((out / "cutout_pose.json").read_text())["crop_box"] == [0, 20, 120, 140]
+    cutout = json.loads((out / "cutout_pose.json").read_text())
+    # alpha box [30, 40, 90, 120]: longer side 80 → a square of ceil(80 / 0.6875) = 117 around its centre
+    assert cutout["crop_method"] == "alpha" and cutout["object_box"] == [30, 40, 90, 120]
+    assert cutout["crop_box"] == [1, 21, 118, 138]
     assert (out / "predictions.rrd").is_file()
     assert not list(out.glob(".*.tmp"))
 
