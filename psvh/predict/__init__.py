@@ -54,14 +54,14 @@ from psvh.predict.checkpoint import NO_MODEL, default_checkpoint
 from psvh.predict.cli import main
 from psvh.predict.images import (CROP_METHODS, IMAGE_SUFFIXES, INPUT_SIZE, ImageError, Photo, Prepared, expand_inputs,
                                  load_image, prepare, read_photo, square_box, to_rgb_on_white, training_intrinsics)
-from psvh.predict.prediction import Prediction, probabilities_to_mesh
+from psvh.predict.prediction import Prediction, probabilities_to_mesh, sample_vertex_colors
 from psvh.predict.reconstruct import CROPS, crop_photos, predict_images, predict_step, safe_names
-from psvh.predict.writers import (BinvoxWriter, ObjWriter, PoseJsonWriter, RerunWriter, SilhouettePngWriter,
-                                  VoxelNpyWriter, Writer, default_writers, to_uint8)
+from psvh.predict.writers import (MESH_FORMATS, BinvoxWriter, MeshWriter, ObjWriter, PoseJsonWriter, RerunWriter,
+                                  SilhouettePngWriter, VoxelNpyWriter, Writer, default_writers, to_uint8)
 
-__all__ = ["CROPS", "CROP_METHODS", "IMAGE_SUFFIXES", "INPUT_SIZE", "NO_MODEL", "BinvoxWriter",
-           "ImageError", "ObjWriter", "Photo", "PoseJsonWriter", "Prediction", "Prepared", "RerunWriter",
+__all__ = ["CROPS", "CROP_METHODS", "IMAGE_SUFFIXES", "INPUT_SIZE", "MESH_FORMATS", "NO_MODEL", "BinvoxWriter",
+           "ImageError", "MeshWriter", "ObjWriter", "Photo", "PoseJsonWriter", "Prediction", "Prepared", "RerunWriter",
            "SilhouettePngWriter", "VoxelNpyWriter", "Writer", "crop_photos", "default_checkpoint", "default_writers",
            "expand_inputs", "load_image", "main", "predict_images", "predict_step", "prepare",
-           "probabilities_to_mesh", "read_photo", "safe_names", "square_box",
+           "probabilities_to_mesh", "read_photo", "safe_names", "sample_vertex_colors", "square_box",
            "to_rgb_on_white", "to_uint8", "training_intrinsics"]

@@ -1,7 +1,8 @@
 """The command line of :mod:`psvh.predict`: arguments, the checkpoint and its config, exit codes.
 
 Exit codes: 0 every image reconstructed; 1 some image failed (the others are written) or no image found;
-2 bad arguments, no or unreadable checkpoint, a missing ``--category``, or CUDA asked for and absent.
+2 bad arguments (an unknown ``--mesh-format`` too), no or unreadable checkpoint, a missing ``--category``, or
+CUDA asked for and absent.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from psvh.compose import output_root
 from psvh.predict.checkpoint import NO_MODEL, default_checkpoint
 from psvh.predict.images import expand_inputs
 from psvh.predict.reconstruct import CROPS, predict_images
+from psvh.predict.writers import MESH_FORMATS
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -33,6 +35,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--crop", choices=CROPS, default="auto",
                         help="auto (default): a square around the object found by its alpha, else by a first "
                              "S-Net pass, with R2N2's margin; centre: the largest centred square")
+    parser.add_argument("--mesh-format", default="obj", metavar="FMT[,FMT]",
+                        help=f"surface file formats, comma-separated from {','.join(MESH_FORMATS)} (default: obj)")
+    parser.add_argument("--vertex-colors", action="store_true",
+                        help="colour GLB/PLY vertices from the input view (projected with the predicted pose)")
     parser.add_argument("--focal", type=float, metavar="F",
                         help="focal length in pixels of the ORIGINAL image (default: training field of view)")
     parser.add_argument("--batch-size", type=int, default=16)
@@ -74,6 +80,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.batch_size < 1 or not 0.0 < args.threshold < 1.0 or (args.focal is not None and args.focal <= 0):
         print("error: need --batch-size ≥ 1, 0 < --threshold < 1 and --focal > 0", file=sys.stderr)
         return 2
+    mesh_formats = [f.strip().lower().lstrip(".") for f in args.mesh_format.split(",") if f.strip()]
+    if not mesh_formats or any(f not in MESH_FORMATS for f in mesh_formats):
+        print(f"error: --mesh-format {args.mesh_format}: expected a comma-separated list of {','.join(MESH_FORMATS)}",
+              file=sys.stderr)
+        return 2
     ckpt = args.ckpt or default_checkpoint()
     if ckpt is None:
         print(NO_MODEL, file=sys.stderr)
@@ -108,12 +119,14 @@ def main(argv: list[str] | None = None) -> int:
     started = time.perf_counter()
     result = predict_images(paths, model, out_dir, hull=hull, refine=stage != "coarse", bbox=args.bbox,
                             focal=args.focal, crop=args.crop, batch_size=args.batch_size, threshold=args.threshold,
-                            category=category, device=device)
+                            category=category, device=device, mesh_formats=mesh_formats,
+                            vertex_colors=args.vertex_colors)
     for name, info in result["written"].items():
         print(f"  {name}: {info['faces']} faces, {info['voxels']} voxels ≥ {args.threshold}, crop "
               f"{info['crop']} {info['crop_box']}  ({info['source']})")
+    meshes = " ".join(f".{f}" for f in dict.fromkeys(mesh_formats))
     print(f"wrote {len(result['written'])} of {len(paths)} reconstructions to {out_dir} in "
-          f"{time.perf_counter() - started:.1f} s (per image: .obj .binvox _voxels.npy _silhouette.png "
+          f"{time.perf_counter() - started:.1f} s (per image: {meshes} .binvox _voxels.npy _silhouette.png "
           f"_pose.json; all: {'predictions.rrd' if result['rrd'] else 'no .rrd, rerun-sdk absent'})")
     if result["failed"]:
         print(f"{len(result['failed'])} failed: " + ", ".join(result["failed"]), file=sys.stderr)

@@ -1,4 +1,5 @@
-"""One image's reconstruction (:class:`Prediction`) and its surface (:func:`probabilities_to_mesh`).
+"""One image's reconstruction (:class:`Prediction`), its surface (:func:`probabilities_to_mesh`) and the surface's
+colours seen from the input view (:func:`sample_vertex_colors`).
 
 Frames, voxel axes and the pose convention are those of :mod:`psvh.geometry` (``X = R q + t``); the grid is the
 unit grid, voxel ``[i, j, k]`` centred at ``(i + 0.5)/D − 0.5`` on each axis.
@@ -10,7 +11,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import torch
 
+from psvh.geometry import project_points
 from psvh.predict.images import Prepared
 
 
@@ -35,6 +38,30 @@ def probabilities_to_mesh(probs: np.ndarray, threshold: float = 0.4):
     if len(mesh.faces) and mesh.volume < 0:
         mesh.invert()
     return mesh
+
+
+def sample_vertex_colors(vertices: np.ndarray, image: torch.Tensor | np.ndarray, R: np.ndarray, t: np.ndarray,
+                         K: torch.Tensor | np.ndarray) -> np.ndarray:
+    """The input view's colour at each vertex's projection: (N, 4) uint8 RGBA (alpha 255).
+
+    vertices: (N, 3) unit-grid points; image: (3, H, W) RGB in [0, 1]; R (3, 3), t (3,): grid → camera
+    (``X = R q + t``, :mod:`psvh.geometry`); K (3, 3) of that image. Bilinear between pixel centres (pixel
+    ``(r, c)`` centred at ``(c + 0.5, r + 0.5)``), clamped to the border pixels outside the image. No
+    visibility test: a vertex on the far side gets the colour of the point in front of it."""
+    image = torch.as_tensor(image, dtype=torch.float32)
+    if image.ndim != 3 or image.shape[0] != 3:
+        raise ValueError(f"image must be (3, H, W), got shape {tuple(image.shape)}")
+    points = torch.as_tensor(np.asarray(vertices), dtype=torch.float64).reshape(1, -1, 3)
+    uv, _ = project_points(points, torch.as_tensor(np.asarray(R), dtype=torch.float64)[None],
+                           torch.as_tensor(np.asarray(t), dtype=torch.float64)[None],
+                           torch.as_tensor(np.asarray(K), dtype=torch.float64)[None])   # (1, N, 2) px
+    height, width = image.shape[1:]
+    grid = torch.stack([2.0 * uv[..., 0] / width - 1.0, 2.0 * uv[..., 1] / height - 1.0], dim=-1)
+    rgb = torch.nn.functional.grid_sample(image[None], grid[:, None].float(), mode="bilinear",
+                                          padding_mode="border", align_corners=False)[0, :, 0].T   # (N, 3)
+    rgba = np.full((rgb.shape[0], 4), 255, np.uint8)
+    rgba[:, :3] = (rgb.clamp(0.0, 1.0).numpy() * 255.0 + 0.5).astype(np.uint8)
+    return rgba
 
 
 @dataclass
@@ -67,3 +94,11 @@ class Prediction:
             mesh = probabilities_to_mesh(self.probs, threshold)
             self._meshes[threshold] = None if mesh is None or not len(mesh.faces) else mesh
         return self._meshes[threshold]
+
+    def vertex_colors(self, threshold: float) -> np.ndarray | None:
+        """(N, 4) uint8 RGBA of :meth:`mesh`'s vertices seen from the input view (:func:`sample_vertex_colors`
+        with this prediction's R, t and K); None when the mesh is."""
+        mesh = self.mesh(threshold)
+        if mesh is None:
+            return None
+        return sample_vertex_colors(mesh.vertices, self.prep.image, self.R, self.t, self.prep.K)

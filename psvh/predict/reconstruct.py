@@ -129,12 +129,14 @@ def predict_images(paths: Sequence[str | os.PathLike], model, out_dir: str | os.
                    bbox: tuple[int, int, int, int] | None = None, focal: float | None = None,
                    crop: str = "auto", batch_size: int = 16, threshold: float = 0.4, category: int | None = None,
                    device: str | torch.device = "cpu", progress: bool | None = None,
-                   writers: list[Writer] | None = None) -> dict:
+                   writers: list[Writer] | None = None, mesh_formats: Sequence[str] = ("obj",),
+                   vertex_colors: bool = False) -> dict:
     """Reconstruct every image in ``paths`` with ``model`` (a :class:`psvh.model.PSVHModel`; ``hull``:
     ``predicted`` or ``none``, as the model was trained; ``refine``: V⁺, else V) into ``out_dir``; each square
     chosen by ``bbox``, else ``crop`` (``auto`` or ``centre``: :func:`crop_photos`).
 
-    ``writers`` default to :func:`psvh.predict.writers.default_writers` at ``threshold``; each is closed at the
+    ``writers`` default to :func:`psvh.predict.writers.default_writers` at ``threshold`` (meshes in
+    ``mesh_formats``, GLB/PLY coloured from the input view with ``vertex_colors``); each is closed at the
     end, also on error. Returns ``{"written": {name: {"source", "faces", "voxels", "crop" (method), "crop_box"}},
     "failed": {path: reason},
     "rrd": path, or None without a Rerun writer}``; an unreadable image is reported in ``failed`` (and on
@@ -152,7 +154,7 @@ def predict_images(paths: Sequence[str | os.PathLike], model, out_dir: str | os.
     out_dir.mkdir(parents=True, exist_ok=True)
     model = model.to(device).eval()
     names = safe_names(paths)
-    writers = default_writers(out_dir, threshold) if writers is None else writers
+    writers = default_writers(out_dir, threshold, mesh_formats, vertex_colors) if writers is None else writers
     rrd = next((str(w.path) for w in writers if isinstance(w, RerunWriter)), None)
     result: dict = {"written": {}, "failed": {}, "rrd": rrd}
     from tqdm import tqdm

@@ -2,7 +2,10 @@
 
 Per image ``NAME`` in ``out_dir`` (every file written atomically, :mod:`psvh.io`):
 
-- :class:`ObjWriter`: ``NAME.obj``, the surface of ``probs`` at ``threshold`` (marching cubes, closed), unit grid;
+- :class:`MeshWriter`: ``NAME.obj`` (and/or ``NAME.glb``, ``NAME.ply``: ``formats``), the surface of ``probs`` at
+  ``threshold`` (marching cubes, closed), unit grid; GLB/PLY with per-vertex colours from the input view when
+  ``vertex_colors`` (:func:`psvh.predict.prediction.sample_vertex_colors`; OBJ stays geometry only);
+  :class:`ObjWriter` is the OBJ-only one;
 - :class:`BinvoxWriter`: ``NAME.binvox``, ``probs ≥ threshold``, header translate −0.5, scale 1 (the unit grid);
 - :class:`VoxelNpyWriter`: ``NAME_voxels.npy``, float32 (D, D, D) probabilities indexed [x, y, z];
 - :class:`SilhouettePngWriter`: ``NAME_silhouette.png``, S-Net's probability, 8-bit grey 128²;
@@ -27,6 +30,7 @@ from psvh.io import atomic_write_bytes, atomic_write_text
 from psvh.predict.prediction import Prediction
 
 RRD_NAME = "predictions.rrd"
+MESH_FORMATS = ("obj", "glb", "ply")
 
 
 def to_uint8(x: np.ndarray) -> np.ndarray:
@@ -45,21 +49,49 @@ class Writer:
         pass
 
 
-class ObjWriter(Writer):
-    """``NAME.obj``: :meth:`Prediction.mesh` at ``threshold``; a one-line comment file, with a warning, when no
-    voxel reaches it."""
+class MeshWriter(Writer):
+    """``NAME.<fmt>`` for each of ``formats`` (:data:`MESH_FORMATS`): :meth:`Prediction.mesh` at ``threshold``
+    (trimesh's exporters). With ``vertex_colors``, GLB and PLY carry RGBA per vertex from the input view. No
+    voxel reaching ``threshold``: one warning; the OBJ is a one-line comment file, GLB/PLY an empty mesh."""
 
-    def __init__(self, out_dir: str | os.PathLike, threshold: float):
+    def __init__(self, out_dir: str | os.PathLike, threshold: float, formats=("obj",), vertex_colors: bool = False):
+        formats = tuple(formats)
+        unknown = [f for f in formats if f not in MESH_FORMATS]
+        if unknown or not formats:
+            raise ValueError(f"mesh formats {list(formats)}: expected one or more of {list(MESH_FORMATS)}")
         self.out_dir, self.threshold = Path(out_dir), threshold
+        self.formats, self.vertex_colors = tuple(dict.fromkeys(formats)), vertex_colors
 
     def write(self, name: str, prediction: Prediction) -> None:
-        path, mesh = self.out_dir / f"{name}.obj", prediction.mesh(self.threshold)
+        import trimesh
+
+        mesh = prediction.mesh(self.threshold)
         if mesh is None:
-            warnings.warn(f"{prediction.source}: no voxel reaches p ≥ {self.threshold}; {name}.obj is an empty mesh",
-                          stacklevel=2)
-            atomic_write_text(path, f"# psvh: empty surface, no voxel with p >= {self.threshold}\n")
-        else:
-            atomic_write_text(path, mesh.export(file_type="obj"))
+            files = ", ".join(f"{name}.{f}" for f in self.formats)
+            warnings.warn(f"{prediction.source}: no voxel reaches p ≥ {self.threshold}; {files} "
+                          f"{'is an empty mesh' if len(self.formats) == 1 else 'are empty meshes'}", stacklevel=2)
+        coloured = None
+        for fmt in self.formats:
+            path = self.out_dir / f"{name}.{fmt}"
+            if fmt == "obj":
+                atomic_write_text(path, f"# psvh: empty surface, no voxel with p >= {self.threshold}\n"
+                                  if mesh is None else mesh.export(file_type="obj"))
+                continue
+            if mesh is None:
+                atomic_write_bytes(path, trimesh.Trimesh().export(file_type=fmt))
+                continue
+            if self.vertex_colors and coloured is None:  # a copy: the cached mesh (and the OBJ) stay plain
+                coloured = mesh.copy()
+                coloured.visual = trimesh.visual.ColorVisuals(coloured, vertex_colors=prediction.vertex_colors(
+                    self.threshold))
+            atomic_write_bytes(path, (coloured if self.vertex_colors else mesh).export(file_type=fmt))
+
+
+class ObjWriter(MeshWriter):
+    """``NAME.obj`` only (:class:`MeshWriter` with ``formats=("obj",)``)."""
+
+    def __init__(self, out_dir: str | os.PathLike, threshold: float):
+        super().__init__(out_dir, threshold, ("obj",))
 
 
 class BinvoxWriter(Writer):
@@ -178,12 +210,15 @@ class RerunWriter(Writer):
         os.replace(self.tmp, self.path)
 
 
-def default_writers(out_dir: str | os.PathLike, threshold: float) -> list[Writer]:
-    """The five per-image writers and, where rerun-sdk is installed, :class:`RerunWriter` into
-    ``out_dir/predictions.rrd`` (else a warning: a GPU node with torch alone still gets the reconstructions)."""
+def default_writers(out_dir: str | os.PathLike, threshold: float, mesh_formats=("obj",),
+                    vertex_colors: bool = False) -> list[Writer]:
+    """The five per-image writers (the mesh in ``mesh_formats``, :class:`MeshWriter`) and, where rerun-sdk is
+    installed, :class:`RerunWriter` into ``out_dir/predictions.rrd`` (else a warning: a GPU node with torch
+    alone still gets the reconstructions)."""
     out_dir = Path(out_dir)
-    writers: list[Writer] = [ObjWriter(out_dir, threshold), BinvoxWriter(out_dir, threshold), VoxelNpyWriter(out_dir),
-                             SilhouettePngWriter(out_dir), PoseJsonWriter(out_dir, threshold)]
+    writers: list[Writer] = [MeshWriter(out_dir, threshold, mesh_formats, vertex_colors),
+                             BinvoxWriter(out_dir, threshold), VoxelNpyWriter(out_dir), SilhouettePngWriter(out_dir),
+                             PoseJsonWriter(out_dir, threshold)]
     try:
         writers.append(RerunWriter(out_dir / RRD_NAME, threshold))
     except ModuleNotFoundError as exc:

@@ -37,11 +37,12 @@ def _inputs(folder: Path, save_image) -> list[Path]:
 def test_command_writes_all_files_and_reports_the_bad_one(tmp_path, checkpoint, capsys, save_image):
     paths = _inputs(tmp_path / "in", save_image)
     out = tmp_path / "out"
-    rc = main([str(p) for p in paths] + ["--ckpt", str(checkpoint), "--out", str(out), "--batch-size", "2"])
+    rc = main([str(p) for p in paths] + ["--ckpt", str(checkpoint), "--out", str(out), "--batch-size", "2",
+                                         "--mesh-format", "obj,glb,PLY", "--vertex-colors"])
     captured = capsys.readouterr()
     assert rc == 1
     assert "bad.png" in captured.err and "cannot read image" in captured.err
-    assert "wrote 4 of 5" in captured.out
+    assert "wrote 4 of 5" in captured.out and "per image: .obj .glb .ply .binvox" in captured.out
     assert "cutout: " in captured.out and "crop alpha [1, 21, 118, 138]" in captured.out
     for name in ("noise", "cutout", "grey", "noise_2"):
         for suffix in PER_IMAGE:
@@ -51,6 +52,9 @@ def test_command_writes_all_files_and_reports_the_bad_one(tmp_path, checkpoint, 
         assert (probs >= 0.4).any()
         mesh = trimesh.load(out / f"{name}.obj", force="mesh")
         assert len(mesh.faces) > 0
+        for fmt in ("glb", "ply"):
+            other = trimesh.load(out / f"{name}.{fmt}", force="mesh", process=False)
+            assert len(other.faces) == len(mesh.faces) and other.visual.kind == "vertex"
         # the surface crosses at most half a voxel into the zero padding
         assert np.abs(mesh.bounds).max() <= 0.5 + 0.5 / 32
         voxels = read_binvox(out / f"{name}.binvox")
@@ -84,6 +88,11 @@ def test_no_checkpoint_exits_2_with_sentence(tmp_path, monkeypatch, capsys, save
 def test_bad_numbers_exit_2(tmp_path, capsys, flags):
     assert main([str(tmp_path / "x.png"), *flags]) == 2
     assert "need --batch-size ≥ 1, 0 < --threshold < 1 and --focal > 0" in capsys.readouterr().err
+
+
+def test_unknown_mesh_format_exits_2(tmp_path, capsys):
+    assert main([str(tmp_path / "x.png"), "--mesh-format", "obj,stl"]) == 2
+    assert "--mesh-format obj,stl: expected a comma-separated list of obj,glb,ply" in capsys.readouterr().err
 
 
 def test_unreadable_checkpoint_exits_2(tmp_path, capsys):

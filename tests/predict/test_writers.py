@@ -15,8 +15,9 @@ from PIL import Image
 from psvh.data.binvox import read_binvox
 from psvh.predict.images import Prepared, training_intrinsics
 from psvh.predict.prediction import Prediction
-from psvh.predict.writers import (BinvoxWriter, ObjWriter, PoseJsonWriter, RerunWriter, SilhouettePngWriter,
-                                  VoxelNpyWriter, default_writers)
+from psvh.predict.prediction import sample_vertex_colors
+from psvh.predict.writers import (BinvoxWriter, MeshWriter, ObjWriter, PoseJsonWriter, RerunWriter,
+                                  SilhouettePngWriter, VoxelNpyWriter, default_writers)
 
 D = 32
 
@@ -51,6 +52,62 @@ def test_obj_writer_empty_grid_writes_a_comment_and_warns(tmp_path):
     with pytest.warns(UserWarning, match=r"in/chair.png: no voxel reaches p ≥ 0.95; chair.obj is an empty mesh"):
         ObjWriter(tmp_path, 0.95).write("chair", _prediction())
     assert (tmp_path / "chair.obj").read_text() == "# psvh: empty surface, no voxel with p >= 0.95\n"
+
+
+def _facing_camera(image: torch.Tensor) -> Prediction:
+    """An 8×4×4 block of p = 0.9 around the grid centre seen head-on: R = I, t = (0, 0, 2), training K, ``image``."""
+    probs = np.zeros((D, D, D), np.float32)
+    probs[12:20, 14:18, 14:18] = 0.9
+    pred = _prediction(probs)
+    pred.prep.image = image
+    pred.R, pred.t = np.eye(3, dtype=np.float32), np.array([0, 0, 2], np.float32)
+    return pred
+
+
+def test_glb_and_ply_load_back_with_the_obj_counts(tmp_path):
+    MeshWriter(tmp_path, 0.4, ("obj", "glb", "ply")).write("chair", _prediction())
+    obj = trimesh.load(tmp_path / "chair.obj", force="mesh", process=False)
+    for fmt in ("glb", "ply"):
+        other = trimesh.load(tmp_path / f"chair.{fmt}", force="mesh", process=False)
+        assert (len(other.vertices), len(other.faces)) == (len(obj.vertices), len(obj.faces)) == (24, 44), fmt
+        np.testing.assert_allclose(other.bounds, obj.bounds, atol=1e-6)
+    with pytest.raises(ValueError, match=r"mesh formats \['stl'\]: expected one or more of \['obj', 'glb', 'ply'\]"):
+        MeshWriter(tmp_path, 0.4, ("stl",))
+
+
+def test_vertex_colours_come_from_where_each_vertex_projects(tmp_path):
+    """Left half of the input red, right half blue, the block across x = 0 ahead (R = I, t = (0, 0, 2)): a vertex
+    at q_x < 0 projects to u = f·q_x/(2 + q_z) + 64.5 < 64, the red half; q_x > 0 to the blue half."""
+    image = torch.zeros(3, 128, 128)
+    image[0, :, :64], image[2, :, 64:] = 1.0, 1.0
+    pred = _facing_camera(image)
+    MeshWriter(tmp_path, 0.4, ("obj", "glb", "ply"), vertex_colors=True).write("chair", pred)
+    for fmt in ("glb", "ply"):
+        mesh = trimesh.load(tmp_path / f"chair.{fmt}", force="mesh", process=False)
+        colours, x = np.asarray(mesh.visual.vertex_colors), mesh.vertices[:, 0]
+        u = 149.84375 * x / (2.0 + mesh.vertices[:, 2]) + 64.5
+        assert (u < 63).any() and (u > 65).any()                     # both halves are hit
+        np.testing.assert_array_equal(colours[u < 63], np.tile([255, 0, 0, 255], ((u < 63).sum(), 1)))
+        np.testing.assert_array_equal(colours[u > 65], np.tile([0, 0, 255, 255], ((u > 65).sum(), 1)))
+    assert "vt " not in (tmp_path / "chair.obj").read_text() and pred.mesh(0.4).visual.kind is None  # OBJ plain
+
+
+def test_sample_vertex_colors_bilinear_between_pixel_centres():
+    """A 1-row ramp: pixel c = c/3; a point projecting to u = 1.0 (between centres 0.5 and 1.5) reads 1/6."""
+    image = torch.tensor([0.0, 1 / 3, 2 / 3, 1.0]).reshape(1, 1, 4).expand(3, 1, 4)
+    K = np.array([[1.0, 0, 0], [0, 1.0, 0.5], [0, 0, 1]])
+    rgba = sample_vertex_colors(np.array([[1.0, 0, 1], [2.5, 0, 1], [-9.0, 0, 1]]), image, np.eye(3), np.zeros(3), K)
+    np.testing.assert_array_equal(rgba[:, 0], [43, 170, 0])   # u = 1: 255/6 + ½ → 43; u = 2.5: 170; border: 0
+    assert (rgba[:, 3] == 255).all()
+    with pytest.raises(ValueError, match=r"image must be \(3, H, W\), got shape \(128, 128\)"):
+        sample_vertex_colors(np.zeros((1, 3)), torch.zeros(128, 128), np.eye(3), np.zeros(3), K)
+
+
+def test_empty_grid_writes_empty_glb_and_ply(tmp_path):
+    with pytest.warns(UserWarning, match=r"chair.obj, chair.glb, chair.ply are empty meshes"):
+        MeshWriter(tmp_path, 0.95, ("obj", "glb", "ply"), vertex_colors=True).write("chair", _prediction())
+    for fmt in ("glb", "ply"):
+        assert len(trimesh.load(tmp_path / f"chair.{fmt}", force="mesh").vertices) == 0
 
 
 def test_binvox_writer_reads_back_in_the_unit_grid(tmp_path):
@@ -118,5 +175,6 @@ def test_default_writers_without_rerun_warn_and_keep_five(tmp_path, monkeypatch)
     monkeypatch.setitem(sys.modules, "rerun", None)                          # `import rerun` fails
     with pytest.warns(UserWarning, match="rerun-sdk is not installed"):
         writers = default_writers(tmp_path, 0.4)
-    assert [type(w).__name__ for w in writers] == ["ObjWriter", "BinvoxWriter", "VoxelNpyWriter",
+    assert [type(w).__name__ for w in writers] == ["MeshWriter", "BinvoxWriter", "VoxelNpyWriter",
                                                    "SilhouettePngWriter", "PoseJsonWriter"]
+    assert writers[0].formats == ("obj",) and not writers[0].vertex_colors
