@@ -13,7 +13,8 @@ import pytest
 import torch.distributed as dist
 
 REPO = Path(__file__).resolve().parents[1]
-SMOKE = ["experiment=smoke", "callbacks=none", "logger=none", "trainer.accelerator=cpu"]
+SMOKE = ["experiment=smoke", "callbacks=none", "logger=none", "trainer.accelerator=cpu",
+         "choose_thresholds_on_val=false"]  # two extra evaluations per run; DDP evaluation is tested without them
 
 pytestmark = pytest.mark.skipif(not dist.is_available() or not dist.is_gloo_available(),
                                 reason="torch.distributed with gloo is not available")

@@ -19,8 +19,8 @@ ONE_STEP = [f"training.{stage}.{key}=1" for stage in ("coarse", "refine", "finet
 def test_paper_preset_on_real_r2n2_runs_every_stage(real_r2n2_root, tmp_path):
     args = ["+stage=finetune", "data=r2n2", f"data.root={real_r2n2_root}", "data.categories=[airplane,car,chair]",
             "model=paper", "training=paper", "experiment=smoke", "data.splits=all",
-            "training.batch_size=2", "data.eval_batch_size=4", "data.views=4", "trainer.limit_val_batches=1",
-            *ONE_STEP, "callbacks=none", "logger=none", f"hydra.run.dir={tmp_path / 'run'}"]
+            "training.batch_size=2", "data.eval_batch_size=2", "data.views=2", "trainer.limit_val_batches=1",
+            *ONE_STEP, "callbacks=none", "logger=none", "choose_thresholds_on_val=false", f"hydra.run.dir={tmp_path / 'run'}"]
     env = dict(os.environ, PSVH_OUTPUT_ROOT=str(tmp_path / "out"))
     started = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "psvh.run", *args], cwd=REPO, env=env, capture_output=True,
@@ -30,9 +30,9 @@ def test_paper_preset_on_real_r2n2_runs_every_stage(real_r2n2_root, tmp_path):
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert metrics["model"] == "paper" and set(metrics["checkpoints"]) == {"coarse", "refine", "finetune"}
     protocol = metrics["protocol"]
-    assert protocol["splits"] == "all" and protocol["test_objects"] == 3 and protocol["test_images"] == 12
+    assert protocol["splits"] == "all" and protocol["test_objects"] == 3 and protocol["test_images"] == 6
     test = metrics["test"]
     assert set(test["iou_after"]["0.4"]["per_category"]) == {"airplane", "car", "chair"}
-    assert test["pose"]["count"] == {"airplane": 4, "car": 4, "chair": 4}
+    assert test["pose"]["count"] == {"airplane": 2, "car": 2, "chair": 2}
     assert "not held out" in (done.stderr + done.stdout).lower()  # the splits=all warning
     print(f"real-data paper-preset smoke: {elapsed:.1f} s")

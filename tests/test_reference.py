@@ -5,7 +5,7 @@ Three guards of decreasing reach and increasing strictness:
 
 - **stage keys** (any machine): the config that determines each stage's weights hashes as before, so a refactor
   never retrains (or, worse, reuses) a checkpoint because the config moved around;
-- **training losses** (any machine, rtol 1e-4): every training step's loss of a 3-step-per-stage chain on a tiny
+- **training losses** (any machine, rtol 1e-3): every training step's loss of a 3-step-per-stage chain on a tiny
   generated tree in float32. It covers initialisation order, the forward graph, the hull, the losses and the
   optimisers' parameter groups, and drifts only by float rounding between CPUs;
 - **the smoke experiment's metrics.json** (only on the CPU that recorded it, 1e-5): trained metrics are chaotic
@@ -121,7 +121,10 @@ def test_training_losses_match_reference(tiny_overrides, compose_psvh, tmp_path)
         losses[stage] = {name: [float(r[name]) for r in rows if r.get(name)]
                          for name in sorted(rows[0]) if name.startswith("train/")}
     expected = _compare_or_record("training_losses.json", losses)
-    assert_close(losses, expected, rtol=1e-4, atol=1e-6, what="training losses")
+    # 1e-3: float32 kernels of other CPUs round differently and the drift grows with the steps (an AMD EPYC,
+    # AVX2 only, differs from the recording Xeon by 1.2e-4 at the 9th step); a behaviour change moves these
+    # losses by far more than 0.1 %
+    assert_close(losses, expected, rtol=1e-3, atol=1e-6, what="training losses")
 
 
 def test_smoke_metrics_match_reference(tmp_path):
