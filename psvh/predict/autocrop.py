@@ -155,3 +155,13 @@ def margin_squares(boxes: np.ndarray, fill: float = R2N2_FILL) -> np.ndarray:
     x0 = (boxes[:, 0] + boxes[:, 2] - side) // 2                               # centres agree to ½ px
     y0 = (boxes[:, 1] + boxes[:, 3] - side) // 2
     return np.stack([x0, y0, x0 + side, y0 + side], axis=1)
+
+
+def box_iou(a, b) -> float:
+    """IoU of two ``[x0, y0, x1, y1]`` boxes (x1/y1 exclusive); 0 when either is None."""
+    if a is None or b is None:
+        return 0.0
+    w = max(0, min(a[2], b[2]) - max(a[0], b[0]))
+    h = max(0, min(a[3], b[3]) - max(a[1], b[1]))
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - w * h
+    return w * h / union if union > 0 else 0.0

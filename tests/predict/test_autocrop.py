@@ -15,8 +15,9 @@ from PIL import Image
 from torch import nn
 
 from psvh.data.r2n2 import ALPHA_THRESHOLD
-from psvh.predict.autocrop import (R2N2_FILL, R2N2_OBJECT_SIDE, alpha_box, first_pass_square, input_to_original,
-                                   largest_component_mask, margin_squares, mask_boxes, object_sides, silhouette_boxes)
+from psvh.predict.autocrop import (R2N2_FILL, R2N2_OBJECT_SIDE, alpha_box, box_iou, first_pass_square,
+                                   input_to_original, largest_component_mask, margin_squares, mask_boxes, object_sides,
+                                   silhouette_boxes)
 from psvh.predict.images import read_photo
 from psvh.predict.reconstruct import crop_photos, predict_images
 
@@ -79,6 +80,11 @@ def test_margin_square_by_hand():
                                   [[1, 21, 118, 138], [-20, -59, 108, 69]])
     with pytest.raises(ValueError, match=r"empty box in \[\[5, 5, 5, 9\]\]"):
         margin_squares(np.array([[5, 5, 5, 9]]))
+
+
+def test_box_iou_by_hand():
+    assert box_iou([0, 0, 10, 10], [5, 0, 15, 10]) == 50 / 150 and box_iou([0, 0, 2, 2], [3, 3, 4, 4]) == 0.0
+    assert box_iou(None, [0, 0, 1, 1]) == 0.0
 
 
 def test_input_to_original_rounds_outwards_and_clips():
