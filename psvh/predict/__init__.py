@@ -2,8 +2,9 @@
 
 Usage::
 
-    python -m psvh.predict chair.jpg plane.png photos/ [--ckpt CKPT] [--out DIR] [--bbox x0 y0 x1 y1]
-                           [--focal F] [--batch-size 16] [--threshold 0.4] [--category NAME] [--device auto]
+    python -m psvh.predict chair.jpg plane.png photos/ [--ckpt CKPT] [--out DIR] [--crop {auto,centre}]
+                           [--bbox x0 y0 x1 y1] [--focal F] [--mesh-format obj[,glb,ply]] [--vertex-colors]
+                           [--batch-size 16] [--threshold 0.4] [--category NAME] [--device auto]
 
 A folder argument stands for the ``*.png``/``*.jpg``/``*.jpeg`` files in it. ``--ckpt`` defaults to the
 newest ``final.ckpt`` under ``$PSVH_OUTPUT_ROOT/stages/finetune-*/`` (``outputs/`` when unset) whose stored
@@ -12,40 +13,67 @@ config is the full model (ablation ``full``), else the newest readable one of an
 ``$PSVH_OUTPUT_ROOT/predictions/<timestamp>``. The checkpoint's own stored config builds the model; one tested
 with the GT hull predicts photos with S-Net's and P-Net's hull, and says so on stderr.
 
-Preprocessing (:func:`psvh.predict.images.load_image`)
-----------------------------------
+Preprocessing (:mod:`psvh.predict.images`)
+------------------------------------------
 Any PIL-readable file (PNG, JPEG, ...); EXIF orientation is applied first, so ``--bbox`` and ``--focal``
 refer to the image as a viewer shows it. RGBA / LA / palette-with-transparency images are composited on plain
 white, as the training renderings are; grey and 16-bit images become 3 equal channels. The square fed to the
-network is the largest centred square (or the ``--bbox`` box, padded with white to a square around its
-centre), resized to 128×128 (bicubic, antialiased).
+network is resized to 128×128 (bicubic, antialiased); parts of it outside the photo are white.
+
+Which square (``crop_method`` in ``NAME_pose.json``; :mod:`psvh.predict.autocrop`)
+---------------------------------------------------------------------------------
+* ``bbox``: ``--bbox x0 y0 x1 y1`` (original pixels, x1/y1 exclusive) for every image, padded to a square
+  around its centre, only the box's pixels kept; it overrides ``--crop``.
+* ``--crop auto`` (the default) finds the object and crops the square it fills as an R2N2 object fills its
+  view (its longer side spans 88/128 of the square: the median over real and generated R2N2 renderings,
+  :data:`psvh.predict.autocrop.R2N2_FILL`), then runs the network on that square:
+  ``alpha`` where the image has a meaningful alpha channel (the box of alpha > 127, the training silhouettes'
+  rule); else ``silhouette``: a first S-Net pass on the whole image padded to a square, the box of the largest
+  connected component of its silhouette (p > 0.5), mapped back to the photo's pixels. Where that silhouette
+  is empty: ``centre``, with a logged warning.
+* ``centre``: ``--crop centre``, the largest centred square (as before the automatic crop).
 
 Camera assumption
 -----------------
 The network was trained on R2N2 renderings: f = 35/32·137 px on the 137² image, centre-cropped to 128², i.e.
 ``f = 149.84 px`` and principal point ``(64.5, 64.5)`` on the 128² input. **Without ``--focal`` the 128²
 square is assumed to have exactly that field of view** (≈ 46° across), whatever the photo's size — the
-object should fill the square about as much as a ShapeNet object fills an R2N2 view. With ``--focal F``
+object should fill the square about as much as a ShapeNet object fills an R2N2 view, as ``--crop auto`` arranges
+(with ``--bbox`` or ``--crop centre`` it is up to you). With ``--focal F``
 (pixels of the ORIGINAL image, principal point at its centre) K follows the crop and the resize
 (:func:`psvh.geometry.crop_intrinsics`, :func:`psvh.geometry.resize_intrinsics`). K only enters the hull
 (via the predicted pose) and the reported ``t``; the image networks see pixels alone.
 
 Outputs per image ``NAME`` (file stem made path-safe, ``_2``, ``_3`` ... for repeats)
 -------------------------------------------------------------------------------------
-``NAME.obj``            surface of V⁺ at ``--threshold`` (marching cubes, closed), unit-grid frame
+``NAME.obj``            surface of V⁺ at ``--threshold`` (marching cubes, closed), unit-grid frame; also or
+                        instead ``NAME.glb`` / ``NAME.ply`` with ``--mesh-format obj,glb,ply`` (trimesh), whose
+                        vertices carry the input view's colour where each projects with ``--vertex-colors``
+                        (predicted pose and K; no visibility test; the OBJ stays geometry only)
 ``NAME.binvox``         V⁺ ≥ threshold, header translate −0.5, scale 1 (the unit grid)
 ``NAME_voxels.npy``     float32 (32, 32, 32) V⁺ probabilities indexed [x, y, z]
 ``NAME_silhouette.png`` S-Net probability, 8-bit grey 128²
-``NAME_pose.json``      Euler angles (deg), 6-D pose, R, t (grid units), K, crop box
-``predictions.rrd``     Rerun recording of all images (``rerun predictions.rrd``); skipped, with a warning,
+``NAME_pose.json``      Euler angles (deg), 6-D pose, R, t (grid units), K, ``crop_box`` (the square),
+                        ``crop_method`` (alpha, silhouette, bbox or centre), ``object_box`` (the box the square
+                        was made around; null for centre), ``bbox`` (the ``--bbox`` given)
+``predictions.rrd``     Rerun recording of all images (``rerun predictions.rrd``), with the photo and the chosen
+                        square and object box drawn on it (``input``, ``input/crop``); skipped, with a warning,
                         where rerun-sdk is not installed (e.g. a GPU node that only has torch)
+
+Crop benchmark
+--------------
+``python -m psvh.predict.crop_bench --ckpt CKPT [--objects 80 --views 4 --out DIR]`` pastes test views small
+and off-centre on held-out natural photos, reconstructs them with the automatic crop and compares the mean IoU
+with the same views centred as in evaluation (:mod:`psvh.predict.crop_bench`).
 
 Modules
 -------
-:mod:`~psvh.predict.images` photos → 128² inputs and K; :mod:`~psvh.predict.reconstruct` the batched model
-forward and the loop; :mod:`~psvh.predict.prediction` one image's result and its surface;
+:mod:`~psvh.predict.images` photos → 128² inputs and K; :mod:`~psvh.predict.autocrop` the object box and its
+square (pure box arithmetic); :mod:`~psvh.predict.reconstruct` the crop choice, the batched model forward and
+the loop; :mod:`~psvh.predict.prediction` one image's result and its surface;
 :mod:`~psvh.predict.writers` one writer per output file; :mod:`~psvh.predict.checkpoint` the default model
-(chosen by the config stored in each checkpoint); :mod:`~psvh.predict.cli` the command and its exit codes.
+(chosen by the config stored in each checkpoint); :mod:`~psvh.predict.cli` the command and its exit codes;
+:mod:`~psvh.predict.crop_bench` (with :mod:`~psvh.predict.paste`) the crop benchmark.
 
 Frames, voxel axes and the pose convention are those of :mod:`psvh.geometry` (``X = R q + t``).
 """
