@@ -1,12 +1,14 @@
 """psvh.ablations: the table writer on hand-made run folders (both means labelled, the sim-to-real Before row
 from the coarse checkpoint's figures, categories from the config / the metrics files), jobs found by their
-config whatever their folders are named, the declared sweep (conf/sweep/) composed, and one smoke sweep."""
+config whatever their folders are named, the declared sweep (conf/sweep/) composed, one smoke sweep, and Table 1
+over seeds (mean ± std of cells and margins, by hand)."""
 
 from __future__ import annotations
 
 import csv
 import json
 import logging
+import math
 import shutil
 import subprocess
 import sys
@@ -366,3 +368,85 @@ def test_smoke_sweep_end_to_end(tmp_path, monkeypatch, in_process, tiny_override
     assert real["protocol"]["dataset_root"] != full["protocol"]["dataset_root"]
     assert real["checkpoints"] == full["checkpoints"]                    # full's chain, found by its stage keys
     assert sweep.evaluations["table2_images"]["checkpoints"] == full["checkpoints"]
+
+
+# ------------------------------------------------------------------ seeds=[...]: Table 1 over seeds (psvh.ablations.seeds)
+CATS = ["car", "chair"]
+
+
+def seed_sweep(folder: Path, after: dict[str, dict[str, float]], before: dict[str, float]) -> Path:
+    """A sweep whose ablation ``a`` has after-refine IoUs ``after.get(a, after['full'])`` per category."""
+    def blk(values: dict[str, float]) -> dict:
+        mean = sum(values.values()) / len(values)
+        return block(values, mean, mean)
+
+    runs = {a: metrics(CATS, blk(after.get(a, after["full"])), blk(before), name=a) for a in ABLATIONS}
+    return write_sweep(folder, runs)
+
+
+def two_seeds(tmp_path: Path) -> dict:
+    seed_sweep(tmp_path / "seed0", {"full": {"car": 0.8, "chair": 0.6}, "no_prob_maps": {"car": 0.8, "chair": 0.6}},
+               {"car": 0.7, "chair": 0.5})
+    seed_sweep(tmp_path / "seed1", {"full": {"car": 0.9, "chair": 0.7}, "no_prob_maps": {"car": 0.95, "chair": 0.7}},
+               {"car": 0.7, "chair": 0.6})
+    return {s: ablations.collect(tmp_path / f"seed{s}") for s in (0, 1)}
+
+
+def test_cells_and_margins_are_mean_and_sample_std_over_seeds(tmp_path):
+    text = ablations.seeds_table(tmp_path, two_seeds(tmp_path))
+    # After: car 0.8, 0.9 → 0.85 ± 0.0707; Mean column (0.7, 0.8) → 0.75 ± 0.0707
+    assert table_row(text, "After Refine.") == ["0.850 ± 0.071", "0.650 ± 0.071", "0.750 ± 0.071"]
+    # After − Before per seed: car 0.1, 0.2; chair 0.1, 0.1; Mean 0.1, 0.15
+    assert table_row(text, "After − Before") == ["0.150 ± 0.071", "0.100 ± 0.000", "0.125 ± 0.035"]
+    # After − w/o maps: car 0.0, −0.05 → −0.025 ± 0.035 (|mean| < 2 std: flagged); chair 0, 0 → not flagged (std 0)
+    row = table_row(text, "After − w/o 2 prob. maps")
+    assert row[0] == "-0.025 ± 0.035 ⚠" and row[1] == "0.000 ± 0.000"
+    assert "Not settled by these seeds: After − w/o 2 prob. maps (car), After − w/o 2 prob. maps (Mean)" in text
+    rows = list(csv.DictReader((tmp_path / "table1_seeds.csv").open()))
+    car = next(r for r in rows if r["row"] == "After − Before" and r["column"] == "car")
+    assert math.isclose(float(car["mean"]), 0.15) and math.isclose(float(car["std"]), math.sqrt(0.005))
+    assert car["seeds"] == "2" and math.isclose(float(car["seed_0"]), 0.1) and math.isclose(float(car["seed_1"]), 0.2)
+
+
+def test_one_seed_has_no_spread_and_flags_nothing(tmp_path):
+    sweeps = two_seeds(tmp_path)
+    text = ablations.seeds_table(tmp_path, {0: sweeps[0]})
+    assert table_row(text, "After Refine.")[0] == "0.800 ± –" and "One seed" in text
+    assert not [line for line in text.splitlines() if line.startswith("| ") and "⚠" in line]
+
+
+def test_runs_of_different_categories_across_seeds_are_refused(tmp_path):
+    sweeps = two_seeds(tmp_path)
+    sweeps[1].ablations["full"]["protocol"]["categories"] = ["car"]
+    with pytest.raises(SystemExit, match="different categories"):
+        ablations.seeds_table(tmp_path, sweeps)
+
+
+@pytest.mark.parametrize("arg,expected", [("seeds=[0,1,2]", [0, 1, 2]), ("seeds=3,5", [3, 5]), ("seeds=[7]", [7])])
+def test_parse_seeds(arg, expected):
+    assert driver.parse_seeds(["experiment=smoke", arg]) == (expected, ["experiment=smoke"])
+    assert driver.parse_seeds(["experiment=smoke"]) == (None, ["experiment=smoke"])
+
+
+@pytest.mark.parametrize("args", [["seeds=[0,0]"], ["seeds=[a]"], ["seeds=[]"], ["seeds=[0,1]", "seed=2"],
+                                  ["seeds=[0]", "seeds=[1]"]])
+def test_bad_seeds_are_refused_with_the_form_to_use(args):
+    with pytest.raises(SystemExit, match=r"seeds=\[0,1,2\]"):
+        driver.parse_seeds(args)
+
+
+def test_the_driver_runs_one_sweep_per_seed_and_the_table_over_them(tmp_path, monkeypatch):
+    launched = []
+
+    def fake_sweep(sweep_dir: Path, overrides: list[str]) -> str:
+        launched.append((sweep_dir.name, overrides))
+        seed = int(sweep_dir.name.removeprefix("seed"))
+        seed_sweep(sweep_dir, {"full": {"car": 0.8 + 0.01 * seed, "chair": 0.6}}, {"car": 0.7, "chair": 0.5})
+        return ""
+
+    monkeypatch.setattr(driver, "run_sweep", fake_sweep)
+    monkeypatch.setattr(driver, "output_root", lambda: tmp_path)
+    assert driver.main(["experiment=smoke", "seeds=[0,1]"]) == 0
+    assert launched == [("seed0", ["experiment=smoke", "seed=0"]), ("seed1", ["experiment=smoke", "seed=1"])]
+    text = (tmp_path / "ablations" / "latest" / "table1_seeds.md").read_text()
+    assert table_row(text, "After Refine.")[0] == "0.805 ± 0.007"

@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+from psvh.ablations.seeds import seeds_table
 from psvh.ablations.tables import collect, tables
 from psvh.compose import CONF_DIR, output_root
 
@@ -63,14 +64,26 @@ DECLARED = ("ablation=", "stage=", "+stage=", "stage.", "+sweep", "sweep_job=", 
             "hydra.run.dir=")
 
 
-def main(argv: list[str] | None = None) -> int:
-    overrides = list(sys.argv[1:] if argv is None else argv)
-    declared = [o for o in overrides if o.startswith(DECLARED)]
-    if declared:
-        raise SystemExit(f"{declared}: the sweep declares its jobs (conf/sweep/); pass only overrides shared by "
-                         "every job, e.g. experiment=smoke or seed=1")
-    sweep_dir = (output_root() / "ablations" / time.strftime("%Y-%m-%d_%H-%M-%S")).resolve()
-    started = time.perf_counter()
+def parse_seeds(overrides: list[str]) -> tuple[list[int] | None, list[str]]:
+    """``seeds=[0,1,2]`` (or ``seeds=0,1,2``) taken out of ``overrides``: (the seeds or None, the rest)."""
+    given = [o for o in overrides if o.startswith("seeds=")]
+    rest = [o for o in overrides if not o.startswith("seeds=")]
+    if not given:
+        return None, rest
+    if len(given) > 1 or any(o.startswith(("seed=", "+seed=")) for o in rest):
+        raise SystemExit(f"{given + [o for o in rest if 'seed=' in o]}: give the seeds once, as seeds=[0,1,2]")
+    text = given[0].removeprefix("seeds=").strip("[]")
+    try:
+        seeds = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise SystemExit(f"{given[0]}: expected integers, e.g. seeds=[0,1,2]") from None
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise SystemExit(f"{given[0]}: expected distinct integers, e.g. seeds=[0,1,2]")
+    return seeds, rest
+
+
+def run_sweep(sweep_dir: Path, overrides: list[str]) -> str:
+    """One whole sweep into ``sweep_dir``: the ablation multirun, the evaluations, the tables (markdown)."""
     # hydra.sweeper.* (e.g. hydra.sweeper.params.ablation='full,no_hull') narrows the ablation sweep only
     shared = [o for o in overrides if not o.startswith("hydra.sweeper.")]
     _run(["-m", "+sweep=ablations", f"hydra.sweep.dir={sweep_dir}", *overrides])
@@ -79,7 +92,24 @@ def main(argv: list[str] | None = None) -> int:
         extra = evaluation_overrides(name, trained)
         if extra is not None:
             _run([f"+sweep/eval={name}", f"hydra.run.dir={sweep_dir / name}", *extra, *shared])
-    print(tables(sweep_dir))
+    return tables(sweep_dir)
+
+
+def main(argv: list[str] | None = None) -> int:
+    overrides = list(sys.argv[1:] if argv is None else argv)
+    declared = [o for o in overrides if o.startswith(DECLARED)]
+    if declared:
+        raise SystemExit(f"{declared}: the sweep declares its jobs (conf/sweep/); pass only overrides shared by "
+                         "every job, e.g. experiment=smoke or seed=1")
+    seeds, overrides = parse_seeds(overrides)
+    sweep_dir = (output_root() / "ablations" / time.strftime("%Y-%m-%d_%H-%M-%S")).resolve()
+    started = time.perf_counter()
+    if seeds is None:
+        print(run_sweep(sweep_dir, overrides))
+    else:  # one whole sweep per seed, in seed<s>/, then Table 1 over the seeds beside them
+        for seed in seeds:
+            print(run_sweep(sweep_dir / f"seed{seed}", [*overrides, f"seed={seed}"]))
+        print(seeds_table(sweep_dir, {s: collect(sweep_dir / f"seed{s}") for s in seeds}))
     latest = point_latest(sweep_dir)
     print(f"ablations: {time.perf_counter() - started:.0f} s; tables and figures in {latest} → {sweep_dir}")
     return 0

@@ -50,7 +50,7 @@ def _row(per_category: dict, mean, sample_mean) -> Row:
     return {"per_category": per_category, "mean": mean, "sample_mean": sample_mean}
 
 
-def _iou_row(metrics: dict, which: str, where: str = "metrics.json") -> Row:
+def iou_row(metrics: dict, which: str, where: str = "metrics.json") -> Row:
     """IoU at 0.4 of Stage-1 V (``which="before"``: the ``before_refine`` block, which ``run_pipeline`` measures
     with the coarse checkpoint, never the finetuned V-Net) or of V⁺ (``"after"``)."""
     if which == "before":
@@ -194,10 +194,10 @@ def table_specs(sweep: Sweep) -> list[dict]:
     columns = categories_of(results)
     full, where = results["full"], results["full"]["run_dir"]
     protocol = full["protocol"]
-    table1 = {row: _iou_row(results[a], which, results[a]["run_dir"]) for row, (a, which) in ROW_SOURCE.items()
+    table1 = {row: iou_row(results[a], which, results[a]["run_dir"]) for row, (a, which) in ROW_SOURCE.items()
               if a in results}
     named = {a for a, _ in ROW_SOURCE.values()}
-    table1 |= {a: _iou_row(m, "after", m["run_dir"]) for a, m in sorted(results.items()) if a not in named}
+    table1 |= {a: iou_row(m, "after", m["run_dir"]) for a, m in sorted(results.items()) if a not in named}
     note = (f"Shape IoU at 0.4, mean of per-image IoU per category; {protocol['test_objects']} test objects × "
             f"{protocol['views_per_model']} views, split sha256 {protocol['split_sha256_12']}, "
             f"data {protocol['dataset_root']}. Before Refine. is Stage-1 V (the coarse checkpoint). "
@@ -232,13 +232,13 @@ def table_specs(sweep: Sweep) -> list[dict]:
     crop = sweep.evaluations.get("table2_images")
     if crop is not None:
         categories_of({"full": full, "table2_images": crop})
-        table2 = {"Clean": _iou_row(full, "after", where), "Image crop.": _iou_row(crop, "after", crop["run_dir"])}
+        table2 = {"Clean": iou_row(full, "after", where), "Image crop.": iou_row(crop, "after", crop["run_dir"])}
         specs.append(dict(name="table2", title="Table 2: shape IoU by test background (full model)",
                           columns=columns, rows=table2, paper=PAPER_TABLE2))
     real = sweep.evaluations.get("sim_to_real")
     if real is not None:  # Before = before_refine: Stage-1 V of the coarse checkpoint, as Table 1's Before row
-        rows = {"Before refine (V, stage 1)": _iou_row(real, "before", real["run_dir"]),
-                "After refine (V⁺)": _iou_row(real, "after", real["run_dir"])}
+        rows = {"Before refine (V, stage 1)": iou_row(real, "before", real["run_dir"]),
+                "After refine (V⁺)": iou_row(real, "after", real["run_dir"])}
         note = ("The full model trained on the embedded data, on the real R2N2 models of "
                 f"`{real['protocol']['dataset_root']}` ({real['protocol']['test_images']} views), IoU at 0.4. "
                 "The paper has no sim-to-real figures.")
