@@ -109,8 +109,8 @@ def seeds_table(folder: Path, sweeps: dict[int, Sweep]) -> str:
                 cells.append(_cell(mean, std, flag=flag))
                 writer.writerow([kind, label, column, mean, std, n, *values])
             text.append(f"| {label} | " + " | ".join(cells) + " |\n")
-    text.append(f"\nstd: sample standard deviation over the seeds (n − 1). Each seed generates its own data and "
-                f"initialises its own nets. Mean column: the mean of the per-category means (the paper's). "
+    text.append("\nstd: sample standard deviation over the seeds (n − 1). Each seed generates its own data and "
+                "initialises its own nets. Mean column: the mean of the per-category means (the paper's). "
                 + (f"Not settled by these seeds: {', '.join(flagged)}." if flagged else
                    "Every margin exceeds twice its std." if len(seeds) > 1 else "One seed: no spread."))
     markdown = "".join(text) + "\n"
