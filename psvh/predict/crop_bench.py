@@ -8,10 +8,15 @@ Usage::
 Test views come from the data the checkpoint's stored config points at (its ``data``, or ``test_data`` merged
 over it, as :func:`psvh.pipeline.evaluation_datamodule` evaluates): ``--objects`` test models spread evenly over
 the test split (so over its categories) × ``--views`` views spread over each model's views. Each view is
-measured three ways, IoU of V⁺ (V for a coarse checkpoint) at 0.4 against the GT 32³ voxels:
+measured four ways, IoU of V⁺ (V for a coarse checkpoint) at 0.4 against the GT 32³ voxels:
 
 * ``centred``: the view as evaluation feeds it (the 137² rendering's centred 128², on the data's test
-  background), the reference;
+  background: white unless its ``test_background`` is ``images``);
+* ``pasted_centred``, the reference: the same 128² view at R2N2's scale, centred on the same background photo
+  as ``auto_crop``'s (its pixels under the square with R2N2's margin around the pasted box, resized to 128²
+  behind the view: :func:`psvh.predict.paste.paste_centred`), saved as JPEG as those photos are, and
+  reconstructed with the training camera; it differs from ``auto_crop`` only in the crop (and the object's
+  resampling), so ``auto_crop / pasted_centred`` is what the crop costs;
 * ``auto_crop``: the RGBA rendering resized so that its object box covers at most ``--max-area`` of a
   ``--frame`` photo and at least ~35 % of that (side factor 0.6–1), pasted off-centre (its centre in the outer
   30 % of the free range on both axes) on a held-out natural background (:mod:`psvh.data.backgrounds`, never
@@ -19,10 +24,12 @@ measured three ways, IoU of V⁺ (V for a coarse checkpoint) at 0.4 against the 
   automatic crop (:func:`psvh.predict.reconstruct.predict_images`, ``crop="auto"``: S-Net's first pass);
 * ``centre_crop``: the same photos with the largest centred square (``--crop centre``), what the crop buys.
 
-The photos are deterministic per ``--seed``. ``DIR/crop_bench.json`` holds the three means, ``ratio`` =
-auto_crop / centred, per-category means, how each crop was chosen, how close the found object box came to the
+The photos are deterministic per ``--seed``. ``DIR/crop_bench.json`` holds the four means, ``ratio`` =
+auto_crop / pasted_centred (the headline), ``ratio_white`` = auto_crop / centred (which also counts the
+background's effect), per-category means, how each crop was chosen, how close the found object box came to the
 pasted one (box IoU, share within 4 px), per-image rows, the CPU (``lscpu`` model name) and the timings;
-``DIR/photos/`` keeps the pasted photos. ``DIR`` defaults to ``$PSVH_OUTPUT_ROOT/crop_bench/<timestamp>``.
+``DIR/photos/`` keeps the pasted photos, ``DIR/centred/`` the references. ``DIR`` defaults to
+``$PSVH_OUTPUT_ROOT/crop_bench/<timestamp>``.
 """
 
 from __future__ import annotations
@@ -41,14 +48,14 @@ import torch
 from PIL import Image
 
 from psvh.io import atomic_write_text
-from psvh.predict.autocrop import box_iou
+from psvh.predict.autocrop import box_iou, margin_squares
 from psvh.predict.images import Prepared
-from psvh.predict.paste import cover, paste_view
+from psvh.predict.paste import cover, paste_centred, paste_view
 from psvh.predict.writers import Writer
 
 THRESHOLD = 0.4
 RESULT_NAME = "crop_bench.json"
-WAYS = ("centred", "auto_crop", "centre_crop")
+WAYS = ("centred", "pasted_centred", "auto_crop", "centre_crop")
 
 
 def spread(total: int, n: int) -> np.ndarray:
@@ -94,7 +101,7 @@ def _mean(values) -> float | None:
 
 
 def _per_category(rows: list[dict]) -> dict[str, dict]:
-    """``{category: {"images", "iou_centred", "iou_auto_crop", "iou_centre_crop"}}`` means over ``rows``."""
+    """``{category: {"images", "iou_<way>" for each of WAYS}}`` means over ``rows``."""
     result = {}
     for category in dict.fromkeys(r["category"] for r in rows):
         chosen = [r for r in rows if r["category"] == category]
@@ -115,7 +122,8 @@ def summarise(rows: list[dict]) -> dict:
         methods[r["crop_method"]] = methods.get(r["crop_method"], 0) + 1
     return {"objects": len({r["model"] for r in rows}), "views": len({r["view"] for r in rows}), "images": len(rows),
             **{f"iou_{way}": means[way] for way in WAYS},
-            "ratio": means["auto_crop"] / means["centred"] if means["centred"] else None,
+            "ratio": means["auto_crop"] / means["pasted_centred"] if means["pasted_centred"] else None,
+            "ratio_white": means["auto_crop"] / means["centred"] if means["centred"] else None,
             "per_category": _per_category(rows), "crop_methods": methods,
             "box_iou_mean": _mean(r["box_iou"] for r in rows), "within_4px": _mean(float(r["within_4px"]) for r in rows),
             "area_fraction_mean": _mean(r["area_fraction"] for r in rows)}
@@ -142,6 +150,7 @@ def run_crop_bench(ckpt: str | Path, out: str | Path, *, objects: int = 80, view
 
     started, out = time.perf_counter(), Path(out)
     (out / "photos").mkdir(parents=True, exist_ok=True)
+    (out / "centred").mkdir(exist_ok=True)
     model, cfg, stage = load_model(ckpt)
     model = model.to(device).eval()
     hull, refine = photo_hull(cfg, Path(ckpt)), stage != "coarse"
@@ -150,7 +159,7 @@ def run_crop_bench(ckpt: str | Path, out: str | Path, *, objects: int = 80, view
     index, rng = test.index, np.random.default_rng(seed)
     backgrounds = load_backgrounds(data.backgrounds_dir, min_side=64, max_side=2 * max(width, height),
                                    pool="heldout")
-    rows, paths = [], []
+    rows, paths, references = [], [], []
     for m in spread(len(index), objects):
         for v in spread(index.views, views):
             m, v = int(m), int(v)
@@ -159,6 +168,9 @@ def run_crop_bench(ckpt: str | Path, out: str | Path, *, objects: int = 80, view
             name = f"{len(rows):04d}_{index.names[m].replace('/', '_')}_v{v:02d}"
             paths.append(out / "photos" / f"{name}.jpg")
             Image.fromarray(photo).save(paths[-1], quality=95)
+            references.append(out / "centred" / f"{name}.jpg")
+            reference = paste_centred(np.asarray(index.rgba[m, v]), background, margin_squares(np.array([box]))[0])
+            Image.fromarray(reference).save(references[-1], quality=95)
             rows.append({"name": name, "model": index.names[m], "view": v, "item": m * index.views + v,
                          "category": data.category_names[int(index.category[m])], "pasted_box": box,
                          "area_fraction": (box[2] - box[0]) * (box[3] - box[1]) / (width * height)})
@@ -178,10 +190,11 @@ def run_crop_bench(ckpt: str | Path, out: str | Path, *, objects: int = 80, view
     level = quiet.level
     quiet.setLevel(logging.ERROR)                                    # fallbacks are counted, not printed
     try:
-        for way, crop in (("auto_crop", "auto"), ("centre_crop", "centre")):
+        for way, crop, files in (("pasted_centred", "centre", references), ("auto_crop", "auto", paths),
+                                 ("centre_crop", "centre", paths)):
             for category, members in groups.items():
                 collector = Collector()
-                predict_images([paths[n] for n in members], model, out / "predict", hull=hull, refine=refine,
+                predict_images([files[n] for n in members], model, out / "predict", hull=hull, refine=refine,
                                crop=crop, batch_size=batch_size, threshold=THRESHOLD, category=category,
                                device=device, progress=False, writers=[collector])
                 for n in members:
@@ -211,9 +224,11 @@ def format_table(s: dict) -> str:
         f"crop benchmark: {s['objects']} objects × {s['views']} views = {s['images']} photos "
         f"{s['frame'][0]}×{s['frame'][1]} (object box ≤ {s['max_area']:.0%} of the frame, mean "
         f"{s['area_fraction_mean']:.0%}), IoU at {s['threshold']} vs GT 32³ ({'V⁺' if s['refined'] else 'V'})",
-        f"  centred, as evaluated     {f(s['iou_centred'])}",
-        f"  pasted, auto crop         {f(s['iou_auto_crop'])}   ratio {f(s['ratio'])}",
-        f"  pasted, centred square    {f(s['iou_centre_crop'])}",
+        f"  centred at R2N2 scale on the same background  {f(s['iou_pasted_centred'])}   (the reference)",
+        f"  pasted, auto crop                             {f(s['iou_auto_crop'])}   ratio {f(s['ratio'])}",
+        f"  pasted, centred square                        {f(s['iou_centre_crop'])}",
+        f"  centred on the test background, as evaluated  {f(s['iou_centred'])}   auto crop ratio "
+        f"{f(s['ratio_white'])}",
         f"  auto crop: {methods}; object box IoU {f(s['box_iou_mean'])}, {s['within_4px']:.0%} within 4 px",
         f"  {s['cpu']}, {s['device']}, {s['seconds']} s"])
 

@@ -1,4 +1,5 @@
-"""Photos with a small, off-centre object: an R2N2 RGBA rendering pasted on a natural background, and where.
+"""Photos with a small, off-centre object: an R2N2 RGBA rendering pasted on a natural background, and where;
+and the same view at R2N2's scale, centred on that background, for reference.
 
 For :mod:`psvh.predict.crop_bench`. Arrays are uint8 (H, W, C); boxes ``[x0, y0, x1, y1]`` in pixels of the
 photo, x1/y1 exclusive (:mod:`psvh.predict.autocrop`).
@@ -49,3 +50,24 @@ def paste_view(rgba: np.ndarray, background: np.ndarray, rng: np.random.Generato
     layer[y:y + size[1], x:x + size[0]] = alpha[..., 0] * 255.0 > ALPHA_THRESHOLD
     (pasted,), _ = mask_boxes(layer[None])
     return (np.clip(frame, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8), pasted.tolist()
+
+
+def paste_centred(rgba: np.ndarray, background: np.ndarray, square, size: int = 128) -> np.ndarray:
+    """uint8 (size, size, 3): the view as training frames it, on ``background``'s pixels under ``square``.
+
+    rgba: (h, h, 4) uint8 rendering (R2N2: 137²), its centred ``size``² kept as the data module crops it
+    (offset ``(h − size) // 2``, object at R2N2's scale); background: (H, W, 3) uint8 photo; square:
+    ``[x0, y0, x1, y1]`` in its pixels (white where outside it), resized to ``size``² (bicubic) behind the
+    view, which is blended over it by its alpha as the data module blends training backgrounds."""
+    height, width = background.shape[:2]
+    x0, y0, x1, y1 = (int(v) for v in square)
+    region = Image.new("RGB", (x1 - x0, y1 - y0), (255, 255, 255))
+    inside = (max(x0, 0), max(y0, 0), min(x1, width), min(y1, height))
+    if inside[0] < inside[2] and inside[1] < inside[3]:
+        region.paste(Image.fromarray(background).crop(inside), (inside[0] - x0, inside[1] - y0))
+    behind = np.asarray(region.resize((size, size), Image.Resampling.BICUBIC), np.float32) / 255.0
+    offset = (rgba.shape[0] - size) // 2
+    view = rgba[offset:offset + size, offset:offset + size].astype(np.float32) / 255.0
+    alpha = view[..., 3:]
+    blended = view[..., :3] * alpha + behind * (1.0 - alpha)
+    return (np.clip(blended, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)

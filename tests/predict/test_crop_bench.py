@@ -8,12 +8,14 @@ from pathlib import Path
 
 import pytest
 import torch
+from PIL import Image
 
 from psvh.predict.crop_bench import RESULT_NAME, main, spread
 
 KEYS = {"checkpoint", "stage", "hull", "refined", "data_root", "test_split", "objects", "views", "images", "frame",
-        "threshold", "iou_centred", "iou_auto_crop", "iou_centre_crop", "ratio", "per_category", "crop_methods",
-        "box_iou_mean", "within_4px", "area_fraction_mean", "cpu", "device", "torch", "seconds", "per_image"}
+        "threshold", "iou_centred", "iou_pasted_centred", "iou_auto_crop", "iou_centre_crop", "ratio", "ratio_white",
+        "per_category", "crop_methods", "box_iou_mean", "within_4px", "area_fraction_mean", "cpu", "device", "torch",
+        "seconds", "per_image"}
 
 
 @pytest.fixture(scope="module")
@@ -46,13 +48,14 @@ def test_runs_and_writes_the_figures(tiny_checkpoint, tmp_path, capsys):
     assert KEYS <= set(result)
     assert (result["objects"], result["views"], result["images"]) == (1, 2, 2)      # all the tree has
     assert result["frame"] == [200, 150] and result["threshold"] == 0.4 and result["cpu"]
-    for key in ("iou_centred", "iou_auto_crop", "iou_centre_crop"):
+    for key in ("iou_centred", "iou_pasted_centred", "iou_auto_crop", "iou_centre_crop"):
         assert 0.0 <= result[key] <= 1.0
     assert set(result["per_category"]) == {"car"} and sum(result["crop_methods"].values()) == 2
     for row in result["per_image"]:
         assert (out / "photos" / f"{row['name']}.jpg").is_file() and row["area_fraction"] <= 0.25
+        assert Image.open(out / "centred" / f"{row['name']}.jpg").size == (128, 128)
     printed = capsys.readouterr().out
-    assert "pasted, auto crop" in printed and "ratio" in printed and str(out / RESULT_NAME) in printed
+    assert "pasted, auto crop" in printed and "the reference" in printed and "ratio" in printed and str(out / RESULT_NAME) in printed
 
 
 def test_spread_picks_distinct_evenly_spaced_indices():

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from psvh.predict.paste import cover, paste_view
+from psvh.predict.paste import cover, paste_centred, paste_view
 
 
 def test_paste_view_is_small_off_centre_and_where_it_says():
@@ -25,3 +25,16 @@ def test_paste_view_is_small_off_centre_and_where_it_says():
 
 def test_cover_fills_the_frame():
     assert cover(np.zeros((100, 50, 3), np.uint8), 200, 150, np.random.default_rng(0)).shape == (150, 200, 3)
+
+
+def test_paste_centred_keeps_the_view_and_the_background_under_the_square():
+    """The rendering's centred 128² over the background's pixels under the square, white outside the photo."""
+    rgba = np.zeros((137, 137, 4), np.uint8)
+    rgba[30:110, 40:90] = (250, 20, 20, 255)                          # opaque object, at the view's pixels − 4
+    background = np.zeros((300, 400, 3), np.uint8)
+    background[:, 200:] = (0, 0, 200)                                 # right half blue
+    reference = paste_centred(rgba, background, [136, -64, 392, 192])  # 256² square: x 136..392, y −64..192
+    assert reference.shape == (128, 128, 3)
+    np.testing.assert_array_equal(reference[26:106, 36:86], np.broadcast_to((250, 20, 20), (80, 50, 3)))
+    assert (reference[40:, 5] == 0).all() and (reference[40:, 120] == (0, 0, 200)).all()  # x 146: dark; x 376: blue
+    assert (reference[:30, 5] == 255).all()                           # y < 0 is outside the photo: white
