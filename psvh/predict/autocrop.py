@@ -9,12 +9,14 @@ How :func:`psvh.predict.reconstruct.crop_photos` uses them (``--crop auto``, the
 
 1. **alpha**: where the image has a meaningful alpha channel (:func:`alpha_box`), the object box is the
    bounding box of ``alpha > ALPHA_THRESHOLD`` (the training silhouettes' rule, :mod:`psvh.data.r2n2`);
-2. **silhouette**: otherwise S-Net runs once on the whole image padded with white to a square
-   (:func:`first_pass_square`); its silhouette, thresholded, gives the bounding box of its largest connected
-   component (:func:`silhouette_boxes`), mapped back to original pixels (:func:`input_to_original`);
+2. **silhouette**: otherwise S-Net looks through square windows of several sizes
+   (:mod:`psvh.predict.window_search`: the whole image padded with white to a square,
+   :func:`padded_square`, and smaller squares on a grid); in the window whose silhouette looks most like a
+   training view, the thresholded silhouette's largest connected component (:func:`silhouette_boxes`), mapped
+   back to original pixels (:func:`input_to_original`), is the object box, looked at once more in its square;
 3. the crop is the square around that box that the object fills as an R2N2 object fills its view
-   (:func:`margin_squares`, :data:`R2N2_FILL`), and the network runs again on it. An empty silhouette falls back
-   to the largest centred square (``centre``) with a logged warning.
+   (:func:`margin_squares`, :data:`R2N2_FILL`), and the network runs again on it. Where no window's silhouette
+   has an object, the largest centred square (``centre``), with a logged warning.
 """
 
 from __future__ import annotations
@@ -111,9 +113,9 @@ def silhouette_boxes(silhouettes: np.ndarray, threshold: float = SILHOUETTE_THRE
     return mask_boxes(masks)
 
 
-def first_pass_square(width: int, height: int) -> list[int]:
-    """The square the first S-Net pass sees: the whole ``width`` × ``height`` image centred in a square of
-    side ``max(width, height)`` (the rest padded white). ``[x0, y0, x1, y1]`` in original pixels (x0 or y0
+def padded_square(width: int, height: int) -> list[int]:
+    """The whole ``width`` × ``height`` image centred in a square of side ``max(width, height)`` (the rest
+    padded white): the window search's largest window. ``[x0, y0, x1, y1]`` in original pixels (x0 or y0
     ≤ 0 on the short axis)."""
     side = max(width, height)
     x0, y0 = (width - side) // 2, (height - side) // 2

@@ -33,8 +33,9 @@ def _parser() -> argparse.ArgumentParser:
                         help="object box in original pixels (x1, y1 exclusive), applied to every image; "
                              "overrides --crop")
     parser.add_argument("--crop", choices=CROPS, default="auto",
-                        help="auto (default): a square around the object found by its alpha, else by a first "
-                             "S-Net pass, with R2N2's margin; centre: the largest centred square")
+                        help="auto (default): a square around the object found by its alpha, else by S-Net's "
+                             "search over windows of several sizes, with R2N2's margin; centre: the largest "
+                             "centred square")
     parser.add_argument("--mesh-format", default="obj", metavar="FMT[,FMT]",
                         help=f"surface file formats, comma-separated from {','.join(MESH_FORMATS)} (default: obj)")
     parser.add_argument("--vertex-colors", action="store_true",

@@ -1,10 +1,10 @@
 """The reconstruction loop: images in batches through :class:`psvh.model.PSVHModel` into writers.
 
-:func:`crop_photos` chooses each image's square (``--bbox``, alpha, S-Net's first pass or the centre: the rules
-in :mod:`psvh.predict.autocrop`); :func:`predict_step` is one batch (the model's forward under
-``torch.inference_mode``, results moved to the CPU); :func:`predict_images` loads, batches, reports each
-unreadable image and hands every :class:`~psvh.predict.prediction.Prediction` to each writer
-(:mod:`psvh.predict.writers`).
+:func:`crop_photos` chooses each image's square (``--bbox``, alpha, S-Net's window search or the centre: the
+rules in :mod:`psvh.predict.autocrop` and :mod:`psvh.predict.window_search`); :func:`predict_step` is one batch
+(the model's forward under ``torch.inference_mode``, results moved to the CPU); :func:`predict_images` loads,
+batches, reports each unreadable image and hands every :class:`~psvh.predict.prediction.Prediction` to each
+writer (:mod:`psvh.predict.writers`).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from psvh.geometry import pose_to_rt
-from psvh.predict import autocrop
+from psvh.predict import autocrop, window_search
 from psvh.predict.images import INPUT_SIZE, ImageError, Photo, Prepared, prepare, read_photo
 from psvh.predict.prediction import Prediction
 from psvh.predict.writers import RerunWriter, Writer, default_writers
@@ -31,6 +31,7 @@ log = logging.getLogger(__name__)
 
 PHOTO_HULLS = ("predicted", "none")
 CROPS = ("auto", "centre")
+SEARCH_BATCH = 128  # windows per S-Net call in the window search
 
 
 def safe_names(paths: Sequence[Path]) -> list[str]:
@@ -49,11 +50,23 @@ def safe_names(paths: Sequence[Path]) -> list[str]:
     return names
 
 
-def first_pass_silhouettes(model, images: torch.Tensor, device: str | torch.device = "cpu") -> np.ndarray:
+def snet_silhouettes(model, images: torch.Tensor, device: str | torch.device = "cpu") -> np.ndarray:
     """S-Net alone on ``images`` (B, 3, 128, 128) in [0, 1] → (B, 128, 128) float32 silhouette probabilities."""
     with torch.inference_mode():
         logits = model.snet(images.to(device))
         return torch.sigmoid(logits.float())[:, 0].cpu().numpy()
+
+
+def search_photo(model, photo: Photo, device: str | torch.device = "cpu") -> window_search.Found:
+    """The object box of ``photo`` by S-Net's window search (:func:`psvh.predict.window_search.search_object_box`):
+    its windows cut from the photo (:func:`~psvh.predict.window_search.window_images`), S-Net on them in
+    batches of :data:`SEARCH_BATCH`."""
+    def silhouettes_of(windows: np.ndarray) -> np.ndarray:
+        return np.concatenate([snet_silhouettes(model, window_search.window_images(
+            photo.rgb, windows[start:start + SEARCH_BATCH], INPUT_SIZE), device)
+            for start in range(0, len(windows), SEARCH_BATCH)])
+
+    return window_search.search_object_box(*photo.size, silhouettes_of)
 
 
 def crop_photos(model, photos: Sequence[Photo], *, bbox: tuple[int, int, int, int] | None = None,
@@ -61,39 +74,30 @@ def crop_photos(model, photos: Sequence[Photo], *, bbox: tuple[int, int, int, in
                 device: str | torch.device = "cpu") -> list[Prepared | ImageError]:
     """Each photo's network input, with its square chosen by ``bbox`` (for every photo) if given, else by
     ``crop``: ``centre`` the largest centred square; ``auto`` the square around the object
-    (:mod:`psvh.predict.autocrop`): its alpha box where the alpha is meaningful, else the box of S-Net's
-    silhouette on the whole image (one batched first pass of ``model.snet`` for those photos), with R2N2's
-    margin; the centred square, with a logged warning, where the silhouette is empty. K follows the square as
+    (:mod:`psvh.predict.autocrop`): its alpha box where the alpha is meaningful, else the box that S-Net's
+    window search finds (:func:`search_photo`), with R2N2's margin; the centred square, with a logged warning,
+    where no window's silhouette has an object. K follows the square as
     for ``bbox`` (:func:`psvh.predict.images.prepare`). Returns one :class:`Prepared` per photo, or the
     :class:`ImageError` that photo raised (a ``bbox`` outside it)."""
     if crop not in CROPS:
         raise ValueError(f"crop={crop!r}: expected one of {CROPS}")
     out: list[Prepared | ImageError | None] = [None] * len(photos)
     boxes: dict[int, tuple[list[int], str]] = {}  # photo index → (object box, method)
-    searched: list[tuple[int, Prepared]] = []
     for n, photo in enumerate(photos):
         try:
             if bbox is not None or crop == "centre":
                 out[n] = prepare(photo, bbox, focal)
             elif (box := autocrop.alpha_box(photo.alpha)) is not None:
                 boxes[n] = (box, "alpha")
+            elif (found := search_photo(model, photo, device).box) is not None:
+                boxes[n] = (found, "silhouette")
             else:
-                searched.append((n, prepare(photo, autocrop.first_pass_square(*photo.size))))
+                log.warning("%s: S-Net's window search found no object (no pixel with p > %s in any window); "
+                            "using the largest centred square (pass --bbox to choose the box)", photo.path,
+                            autocrop.SILHOUETTE_THRESHOLD)
+                out[n] = prepare(photo, None, focal)
         except ImageError as exc:
             out[n] = exc
-    if searched:
-        silhouettes = first_pass_silhouettes(model, torch.stack([p.image for _, p in searched]), device)
-        found_boxes, found = autocrop.silhouette_boxes(silhouettes)
-        original = autocrop.input_to_original(found_boxes, np.array([p.crop_box for _, p in searched]),
-                                              np.array([p.size for _, p in searched]), INPUT_SIZE)
-        for (n, _), box, ok in zip(searched, original, found):
-            if ok and (box[2:] > box[:2]).all():
-                boxes[n] = (box.tolist(), "silhouette")
-            else:
-                log.warning("%s: S-Net's first pass found no object (no pixel with p > %s); using the largest "
-                            "centred square (pass --bbox to choose the box)", photos[n].path,
-                            autocrop.SILHOUETTE_THRESHOLD)
-                out[n] = prepare(photos[n], None, focal)
     if boxes:
         order = sorted(boxes)
         squares = autocrop.margin_squares(np.array([boxes[n][0] for n in order]))

@@ -1,4 +1,5 @@
-"""Shared fixtures of the ``psvh.predict`` tests: an untrained finetune checkpoint, its model, image files."""
+"""Shared fixtures of the ``psvh.predict`` tests: an untrained finetune checkpoint, its model, image files, an
+oracle silhouette."""
 
 from __future__ import annotations
 
@@ -48,3 +49,21 @@ def save_image():
         return path
 
     return save
+
+
+@pytest.fixture
+def oracle_silhouettes():
+    """``oracle_silhouettes(mask) -> silhouettes_of``: what a perfect S-Net sees of ``mask`` (H, W) bool in each
+    window of the search: ``silhouettes_of(windows (M, 4)) -> (M, 128, 128)`` float in [0, 1], the mask cut out and
+    resized as the image is (:func:`psvh.predict.window_search.window_images`: bicubic; 0 outside the image)."""
+    from psvh.predict.window_search import window_images
+
+    def for_mask(mask: np.ndarray):
+        image = Image.fromarray(np.repeat(np.where(mask, 0, 255).astype(np.uint8)[..., None], 3, axis=2))
+
+        def silhouettes_of(windows: np.ndarray) -> np.ndarray:
+            return np.clip(1.0 - window_images(image, windows)[:, 0].numpy(), 0.0, 1.0)
+
+        return silhouettes_of
+
+    return for_mask

@@ -1,5 +1,6 @@
-"""``psvh.predict.autocrop`` and the automatic crop of ``psvh.predict``: boxes from alpha and from a silhouette
-lie within 4 px of where an object was pasted; the margin; the empty-silhouette fallback; ``--bbox`` wins."""
+"""``psvh.predict.autocrop`` and the automatic crop of ``psvh.predict``: boxes from alpha, and from an oracle
+silhouette through the window search (:mod:`psvh.predict.window_search`), lie within 4 px of where a small,
+off-centre object was pasted; the margin; the empty-silhouette fallback; ``--bbox`` wins."""
 
 from __future__ import annotations
 
@@ -15,11 +16,11 @@ from PIL import Image
 from torch import nn
 
 from psvh.data.r2n2 import ALPHA_THRESHOLD
-from psvh.predict.autocrop import (R2N2_FILL, R2N2_OBJECT_SIDE, alpha_box, box_iou, first_pass_square,
-                                   input_to_original, largest_component_mask, margin_squares, mask_boxes, object_sides,
-                                   silhouette_boxes)
+from psvh.predict.autocrop import (R2N2_FILL, R2N2_OBJECT_SIDE, alpha_box, box_iou, padded_square,
+                                   input_to_original, largest_component_mask, margin_squares, mask_boxes, object_sides)
 from psvh.predict.images import read_photo
 from psvh.predict.reconstruct import crop_photos, predict_images
+from psvh.predict.window_search import search_object_box
 
 REAL = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "r2n2_real"
 TOLERANCE = 4  # px, the issue's bound
@@ -40,23 +41,13 @@ def paste(size: tuple[int, int], box: list[int], sprite: np.ndarray | None = Non
     return frame
 
 
-def oracle_silhouette(mask: np.ndarray) -> np.ndarray:
-    """(128, 128) float: what a perfect S-Net sees of ``mask`` (H, W) in the first pass: the mask padded into
-    :func:`first_pass_square` and resized to 128² as the image is (bicubic; values clipped to [0, 1])."""
+def box_from_silhouette(mask: np.ndarray, oracle_silhouettes) -> np.ndarray:
+    """The object box that the window search derives from the oracle silhouettes of ``mask``, in original
+    pixels."""
     height, width = mask.shape
-    x0, y0, x1, y1 = first_pass_square(width, height)
-    square = Image.new("L", (x1 - x0, y1 - y0), 0)
-    square.paste(Image.fromarray(mask.astype(np.uint8) * 255), (-x0, -y0))
-    small = square.resize((128, 128), Image.Resampling.BICUBIC, reducing_gap=None)
-    return np.clip(np.asarray(small, np.float32) / 255.0, 0.0, 1.0)
-
-
-def box_from_silhouette(mask: np.ndarray) -> list[int]:
-    """The object box the predict path derives from the oracle silhouette of ``mask``, in original pixels."""
-    height, width = mask.shape
-    boxes, found = silhouette_boxes(oracle_silhouette(mask)[None])
-    assert found[0]
-    return input_to_original(boxes, np.array([first_pass_square(width, height)]), np.array([[width, height]]))[0]
+    found = search_object_box(width, height, oracle_silhouettes(mask))
+    assert found.box is not None
+    return np.array(found.box)
 
 
 # ------------------------------------------------------------------------------------------------ pure functions
@@ -88,8 +79,8 @@ def test_box_iou_by_hand():
 
 
 def test_input_to_original_rounds_outwards_and_clips():
-    """A 400 × 300 image's first-pass square is [0, −50, 400, 350] (scale 400/128 = 3.125 px per input px)."""
-    square = first_pass_square(400, 300)
+    """A 400 × 300 image's padded square is [0, −50, 400, 350] (scale 400/128 = 3.125 px per input px)."""
+    square = padded_square(400, 300)
     assert square == [0, -50, 400, 350]
     out = input_to_original(np.array([[10, 20, 33, 127]]), np.array([square]), np.array([[400, 300]]))
     # 10·3.125 = 31.25 → 31; −50 + 62.5 → 12; 33·3.125 = 103.125 → 104; −50 + 396.875 → 347 → clipped to 300
@@ -143,16 +134,16 @@ def test_alpha_box_within_4px_of_the_pasted_object(tmp_path, box):
     assert abs(object_sides(seen[None])[0] - R2N2_OBJECT_SIDE) <= 2
 
 
-@pytest.mark.parametrize("box", [[290, 30, 370, 90], [20, 200, 70, 290], [150, 110, 250, 190]])
-def test_oracle_silhouette_box_within_4px_of_the_pasted_object(box):
-    """An off-centre object of 4–12 % of the 400 × 300 frame, and a smaller blob elsewhere that is not it."""
+@pytest.mark.parametrize("box", [[290, 30, 370, 90], [20, 200, 70, 290], [150, 110, 250, 190], [335, 245, 385, 285]])
+def test_oracle_silhouette_box_within_4px_of_the_pasted_object(box, oracle_silhouettes):
+    """An off-centre object of 2–12 % of the 400 × 300 frame, and a smaller blob elsewhere that is not it."""
     mask = paste((400, 300), box)
     far = [10, 10, 30, 25] if box[0] > 200 else [360, 260, 380, 275]
     mask[far[1]:far[3], far[0]:far[2]] = True
-    assert np.abs(box_from_silhouette(mask) - np.array(box)).max() <= TOLERANCE
+    assert np.abs(box_from_silhouette(mask, oracle_silhouettes) - np.array(box)).max() <= TOLERANCE
 
 
-def test_oracle_silhouette_of_a_polygon_in_a_tall_image():
+def test_oracle_silhouette_of_a_polygon_in_a_tall_image(oracle_silhouettes):
     """A chair-like outline (seat, back and two legs) in a 240 × 480 portrait image."""
     sprite = np.zeros((120, 70), bool)
     sprite[:70, 50:70] = True       # back
@@ -160,7 +151,8 @@ def test_oracle_silhouette_of_a_polygon_in_a_tall_image():
     sprite[75:, :6] = True          # legs
     sprite[75:, 64:] = True
     box = [30, 300, 100, 420]
-    assert np.abs(box_from_silhouette(paste((240, 480), box, sprite)) - np.array(box)).max() <= TOLERANCE
+    assert np.abs(box_from_silhouette(paste((240, 480), box, sprite), oracle_silhouettes) - np.array(box)).max() \
+        <= TOLERANCE
 
 
 # ------------------------------------------------------------------------- the predict path with an oracle S-Net
@@ -212,7 +204,7 @@ def test_empty_silhouette_falls_back_to_the_centre_and_warns(tmp_path, model, ca
     with caplog.at_level(logging.WARNING, logger="psvh.predict.reconstruct"):
         prep = crop_photos(with_snet(model, OracleSNet(empty=True)), [photo])[0]
     assert prep.crop_method == "centre" and prep.object_box is None and prep.crop_box == [50, 0, 350, 300]
-    assert "red.png: S-Net's first pass found no object" in caplog.text
+    assert "red.png: S-Net's window search found no object" in caplog.text
 
 
 def test_bbox_and_centre_override_the_automatic_crop(tmp_path, save_image):

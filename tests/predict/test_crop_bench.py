@@ -55,7 +55,8 @@ def test_runs_and_writes_the_figures(tiny_checkpoint, tmp_path, capsys):
         assert (out / "photos" / f"{row['name']}.jpg").is_file() and row["area_fraction"] <= 0.25
         assert Image.open(out / "centred" / f"{row['name']}.jpg").size == (128, 128)
     printed = capsys.readouterr().out
-    assert "pasted, auto crop" in printed and "the reference" in printed and "ratio" in printed and str(out / RESULT_NAME) in printed
+    assert "pasted, auto crop" in printed and "the reference" in printed and "ratio" in printed
+    assert str(out / RESULT_NAME) in printed
 
 
 def test_spread_picks_distinct_evenly_spaced_indices():
