@@ -27,7 +27,8 @@ measured four ways, IoU of V⁺ (V for a coarse checkpoint) at 0.4 against the G
 The photos are deterministic per ``--seed``. ``DIR/crop_bench.json`` holds the four means, ``ratio`` =
 auto_crop / pasted_centred (the headline), ``ratio_white`` = auto_crop / centred (which also counts the
 background's effect), per-category means, how each crop was chosen, how close the found object box came to the
-pasted one (box IoU, share within 4 px), per-image rows, the CPU (``lscpu`` model name) and the timings;
+pasted one (box IoU, share within 4 px), per-image rows, the CPU (``lscpu`` model name) and the timings (with
+``search_seconds_per_photo``: the auto crop's predict path less the centred square's, per photo);
 ``DIR/photos/`` keeps the pasted photos, ``DIR/centred/`` the references. ``DIR`` defaults to
 ``$PSVH_OUTPUT_ROOT/crop_bench/<timestamp>``.
 """
@@ -186,12 +187,14 @@ def run_crop_bench(ckpt: str | Path, out: str | Path, *, objects: int = 80, view
                                  category=category, device=device)
             for n, pred in zip(chunk, preds):
                 rows[n]["iou_centred"] = _iou(pred.probs, voxels[n])
+    seconds: dict[str, float] = {}                                   # wall time of each predict_images way
     quiet = logging.getLogger("psvh.predict.reconstruct")
     level = quiet.level
     quiet.setLevel(logging.ERROR)                                    # fallbacks are counted, not printed
     try:
         for way, crop, files in (("pasted_centred", "centre", references), ("auto_crop", "auto", paths),
                                  ("centre_crop", "centre", paths)):
+            way_started = time.perf_counter()
             for category, members in groups.items():
                 collector = Collector()
                 predict_images([files[n] for n in members], model, out / "predict", hull=hull, refine=refine,
@@ -203,13 +206,17 @@ def run_crop_bench(ckpt: str | Path, out: str | Path, *, objects: int = 80, view
                     if way == "auto_crop":
                         rows[n].update(crop_method=seen["crop_method"], object_box=seen["object_box"],
                                        crop_box=seen["crop_box"])
+            seconds[way] = time.perf_counter() - way_started
     finally:
         quiet.setLevel(level)
     summary = {"checkpoint": str(ckpt), "stage": stage, "ablation": str(cfg.ablation.name), "hull": hull,
                "refined": refine, "data_root": str(data.root), "test_split": data.test_split,
                "test_background": data.test_background, "frame": [width, height], "max_area": max_area,
                "seed": seed, "threshold": THRESHOLD, **summarise(rows), "cpu": cpu_name(), "device": str(device),
-               "torch": torch.__version__, "seconds": round(time.perf_counter() - started, 1), "per_image": rows}
+               "torch": torch.__version__, "seconds": round(time.perf_counter() - started, 1),
+               # what the automatic crop's search adds per photo: the same photos' predict path with the centred square
+               "search_seconds_per_photo": round((seconds["auto_crop"] - seconds["centre_crop"]) / len(rows), 4),
+               "per_image": rows}
     atomic_write_text(out / RESULT_NAME, json.dumps(summary, indent=2))
     return summary
 
@@ -230,7 +237,8 @@ def format_table(s: dict) -> str:
         f"  centred on the test background, as evaluated  {f(s['iou_centred'])}   auto crop ratio "
         f"{f(s['ratio_white'])}",
         f"  auto crop: {methods}; object box IoU {f(s['box_iou_mean'])}, {s['within_4px']:.0%} within 4 px",
-        f"  {s['cpu']}, {s['device']}, {s['seconds']} s"])
+        f"  {s['cpu']}, {s['device']}, {s['seconds']} s; the auto crop adds {s['search_seconds_per_photo']:.3f} s "
+        "per photo"])
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -15,7 +15,7 @@ from psvh.predict.crop_bench import RESULT_NAME, main, spread
 KEYS = {"checkpoint", "stage", "hull", "refined", "data_root", "test_split", "objects", "views", "images", "frame",
         "threshold", "iou_centred", "iou_pasted_centred", "iou_auto_crop", "iou_centre_crop", "ratio", "ratio_white",
         "per_category", "crop_methods", "box_iou_mean", "within_4px", "area_fraction_mean", "cpu", "device", "torch",
-        "seconds", "per_image"}
+        "seconds", "search_seconds_per_photo", "per_image"}
 
 
 @pytest.fixture(scope="module")
