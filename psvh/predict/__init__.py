@@ -20,17 +20,20 @@ refer to the image as a viewer shows it. RGBA / LA / palette-with-transparency i
 white, as the training renderings are; grey and 16-bit images become 3 equal channels. The square fed to the
 network is resized to 128×128 (bicubic, antialiased); parts of it outside the photo are white.
 
-Which square (``crop_method`` in ``NAME_pose.json``; :mod:`psvh.predict.autocrop`)
----------------------------------------------------------------------------------
+Which square (``crop_method`` in ``NAME_pose.json``; :mod:`psvh.predict.autocrop`, :mod:`~psvh.predict.window_search`)
+----------------------------------------------------------------------------------------------------------------------
 * ``bbox``: ``--bbox x0 y0 x1 y1`` (original pixels, x1/y1 exclusive) for every image, padded to a square
   around its centre, only the box's pixels kept; it overrides ``--crop``.
 * ``--crop auto`` (the default) finds the object and crops the square it fills as an R2N2 object fills its
   view (its longer side spans 88/128 of the square: the median over real and generated R2N2 renderings,
   :data:`psvh.predict.autocrop.R2N2_FILL`), then runs the network on that square:
   ``alpha`` where the image has a meaningful alpha channel (the box of alpha > 127, the training silhouettes'
-  rule); else ``silhouette``: a first S-Net pass on the whole image padded to a square, the box of the largest
-  connected component of its silhouette (p > 0.5), mapped back to the photo's pixels. Where that silhouette
-  is empty: ``centre``, with a logged warning.
+  rule); else ``silhouette``: S-Net on square windows of several sizes (the whole image padded to a square,
+  and squares of 1, 0.7, 0.5, 0.35 × the shorter side on a grid of stride ≤ a third of their side, each resized
+  to 128²), each silhouette scored by how much it looks like a training view (confident, its largest connected
+  component's box spanning about 88/128 of the window, centred, not touching the border); the best window's
+  box (p > 0.5, largest component), mapped back to the photo's pixels, looked at once more in the square with
+  R2N2's margin around it. Where no window's silhouette has an object: ``centre``, with a logged warning.
 * ``centre``: ``--crop centre``, the largest centred square (as before the automatic crop).
 
 Camera assumption
@@ -64,13 +67,15 @@ Crop benchmark
 --------------
 ``python -m psvh.predict.crop_bench --ckpt CKPT [--objects 80 --views 4 --out DIR]`` pastes test views small
 and off-centre on held-out natural photos, reconstructs them with the automatic crop and compares the mean IoU
-with the same views centred as in evaluation (:mod:`psvh.predict.crop_bench`).
+with the same views centred at R2N2's scale on the same background photo (the headline ratio), and with them
+centred as in evaluation (:mod:`psvh.predict.crop_bench`).
 
 Modules
 -------
 :mod:`~psvh.predict.images` photos → 128² inputs and K; :mod:`~psvh.predict.autocrop` the object box and its
-square (pure box arithmetic); :mod:`~psvh.predict.reconstruct` the crop choice, the batched model forward and
-the loop; :mod:`~psvh.predict.prediction` one image's result and its surface;
+square (pure box arithmetic); :mod:`~psvh.predict.window_search` the windows, their scores and the search (pure
+but for the S-Net call it is given); :mod:`~psvh.predict.reconstruct` the crop choice, the S-Net and model
+forwards in batches and the loop; :mod:`~psvh.predict.prediction` one image's result and its surface;
 :mod:`~psvh.predict.writers` one writer per output file; :mod:`~psvh.predict.checkpoint` the default model
 (chosen by the config stored in each checkpoint); :mod:`~psvh.predict.cli` the command and its exit codes;
 :mod:`~psvh.predict.crop_bench` (with :mod:`~psvh.predict.paste`) the crop benchmark.
