@@ -2,7 +2,7 @@
 
 Usage::
 
-    python -m psvh.predict chair.jpg plane.png photos/ [--ckpt CKPT] [--out DIR] [--crop {auto,centre}]
+    python -m psvh.predict chair.jpg plane.png photos/ [--ckpt CKPT] [--out DIR] [--crop {alpha,auto,centre}]
                            [--bbox x0 y0 x1 y1] [--focal F] [--mesh-format obj[,glb,ply]] [--vertex-colors]
                            [--batch-size 16] [--threshold 0.4] [--category NAME] [--device auto]
 
@@ -24,7 +24,11 @@ Which square (``crop_method`` in ``NAME_pose.json``; :mod:`psvh.predict.autocrop
 ----------------------------------------------------------------------------------------------------------------------
 * ``bbox``: ``--bbox x0 y0 x1 y1`` (original pixels, x1/y1 exclusive) for every image, padded to a square
   around its centre, only the box's pixels kept; it overrides ``--crop``.
-* ``--crop auto`` (the default) finds the object and crops the square it fills as an R2N2 object fills its
+* ``--crop alpha`` (the default): ``alpha`` (below) where the image has a meaningful alpha channel, else
+  ``centre``. S-Net's search (``silhouette``) is opt-in, ``--crop auto``: the cpu preset's S-Net does not
+  segment on backgrounds unlike training's, and on the authors' 8 demo inputs (already framed) the search
+  picked a part of the image for most of them.
+* ``--crop auto`` finds the object and crops the square it fills as an R2N2 object fills its
   view (its longer side spans 88/128 of the square: the median over real and generated R2N2 renderings,
   :data:`psvh.predict.autocrop.R2N2_FILL`), then runs the network on that square:
   ``alpha`` where the image has a meaningful alpha channel (the box of alpha > 127, the training silhouettes'

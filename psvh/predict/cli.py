@@ -32,10 +32,11 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--bbox", type=int, nargs=4, metavar=("X0", "Y0", "X1", "Y1"),
                         help="object box in original pixels (x1, y1 exclusive), applied to every image; "
                              "overrides --crop")
-    parser.add_argument("--crop", choices=CROPS, default="auto",
-                        help="auto (default): a square around the object found by its alpha, else by S-Net's "
-                             "search over windows of several sizes, with R2N2's margin; centre: the largest "
-                             "centred square")
+    parser.add_argument("--crop", choices=CROPS, default="alpha",
+                        help="alpha (default): a square around the object's alpha box with R2N2's margin, the "
+                             "largest centred square for an image without alpha; auto: without alpha, around "
+                             "the object S-Net's search over windows of several sizes finds (opt-in: unreliable "
+                             "on cluttered backgrounds); centre: the largest centred square")
     parser.add_argument("--mesh-format", default="obj", metavar="FMT[,FMT]",
                         help=f"surface file formats, comma-separated from {','.join(MESH_FORMATS)} (default: obj)")
     parser.add_argument("--vertex-colors", action="store_true",

@@ -30,7 +30,7 @@ from psvh.predict.writers import RerunWriter, Writer, default_writers
 log = logging.getLogger(__name__)
 
 PHOTO_HULLS = ("predicted", "none")
-CROPS = ("auto", "centre")
+CROPS = ("alpha", "auto", "centre")  # default "alpha": see crop_photos
 SEARCH_BATCH = 128  # windows per S-Net call in the window search
 
 
@@ -70,13 +70,16 @@ def search_photo(model, photo: Photo, device: str | torch.device = "cpu") -> win
 
 
 def crop_photos(model, photos: Sequence[Photo], *, bbox: tuple[int, int, int, int] | None = None,
-                focal: float | None = None, crop: str = "auto",
+                focal: float | None = None, crop: str = "alpha",
                 device: str | torch.device = "cpu") -> list[Prepared | ImageError]:
     """Each photo's network input, with its square chosen by ``bbox`` (for every photo) if given, else by
-    ``crop``: ``centre`` the largest centred square; ``auto`` the square around the object
-    (:mod:`psvh.predict.autocrop`): its alpha box where the alpha is meaningful, else the box that S-Net's
-    window search finds (:func:`search_photo`), with R2N2's margin; the centred square, with a logged warning,
-    where no window's silhouette has an object. K follows the square as
+    ``crop``: ``centre`` the largest centred square; ``alpha`` (the default) the square around the object's
+    alpha box (:mod:`psvh.predict.autocrop`, R2N2's margin) where the alpha is meaningful, else the centred
+    square; ``auto`` as ``alpha``, but without alpha the box that S-Net's window search finds
+    (:func:`search_photo`), with R2N2's margin, and the centred square, with a logged warning, where no
+    window's silhouette has an object. The search is opt-in: the cpu preset's S-Net does not segment on
+    backgrounds unlike training's, and the search then picks wrong windows (on the authors' 8 demo inputs,
+    which are already framed, it chose a part of the image for most of them). K follows the square as
     for ``bbox`` (:func:`psvh.predict.images.prepare`). Returns one :class:`Prepared` per photo, or the
     :class:`ImageError` that photo raised (a ``bbox`` outside it)."""
     if crop not in CROPS:
@@ -89,6 +92,8 @@ def crop_photos(model, photos: Sequence[Photo], *, bbox: tuple[int, int, int, in
                 out[n] = prepare(photo, bbox, focal)
             elif (box := autocrop.alpha_box(photo.alpha)) is not None:
                 boxes[n] = (box, "alpha")
+            elif crop == "alpha":
+                out[n] = prepare(photo, None, focal)
             elif (found := search_photo(model, photo, device).box) is not None:
                 boxes[n] = (found, "silhouette")
             else:
@@ -131,13 +136,13 @@ def predict_step(model, preps: Sequence[Prepared], sources: Sequence[Path], *, h
 def predict_images(paths: Sequence[str | os.PathLike], model, out_dir: str | os.PathLike, *,
                    hull: str = "predicted", refine: bool = True,
                    bbox: tuple[int, int, int, int] | None = None, focal: float | None = None,
-                   crop: str = "auto", batch_size: int = 16, threshold: float = 0.4, category: int | None = None,
+                   crop: str = "alpha", batch_size: int = 16, threshold: float = 0.4, category: int | None = None,
                    device: str | torch.device = "cpu", progress: bool | None = None,
                    writers: list[Writer] | None = None, mesh_formats: Sequence[str] = ("obj",),
                    vertex_colors: bool = False) -> dict:
     """Reconstruct every image in ``paths`` with ``model`` (a :class:`psvh.model.PSVHModel`; ``hull``:
     ``predicted`` or ``none``, as the model was trained; ``refine``: V⁺, else V) into ``out_dir``; each square
-    chosen by ``bbox``, else ``crop`` (``auto`` or ``centre``: :func:`crop_photos`).
+    chosen by ``bbox``, else ``crop`` (``alpha``, ``auto`` or ``centre``: :func:`crop_photos`).
 
     ``writers`` default to :func:`psvh.predict.writers.default_writers` at ``threshold`` (meshes in
     ``mesh_formats``, GLB/PLY coloured from the input view with ``vertex_colors``); each is closed at the

@@ -189,7 +189,8 @@ def test_predict_path_crops_around_the_silhouette_and_writes_the_box(tmp_path, m
     from rerun.chunk import RrdReader
 
     box = [280, 180, 360, 250]
-    predict_images([_red_object_photo(tmp_path / "red.png", box)], with_snet(model, OracleSNet()), tmp_path / "out")
+    predict_images([_red_object_photo(tmp_path / "red.png", box)], with_snet(model, OracleSNet()), tmp_path / "out",
+                   crop="auto")
     info = json.loads((tmp_path / "out" / "red_pose.json").read_text())
     assert info["crop_method"] == "silhouette" and info["bbox"] is None
     assert np.abs(np.subtract(info["object_box"], box)).max() <= TOLERANCE
@@ -202,9 +203,17 @@ def test_predict_path_crops_around_the_silhouette_and_writes_the_box(tmp_path, m
 def test_empty_silhouette_falls_back_to_the_centre_and_warns(tmp_path, model, caplog):
     photo = read_photo(_red_object_photo(tmp_path / "red.png", [280, 180, 360, 250]))
     with caplog.at_level(logging.WARNING, logger="psvh.predict.reconstruct"):
-        prep = crop_photos(with_snet(model, OracleSNet(empty=True)), [photo])[0]
+        prep = crop_photos(with_snet(model, OracleSNet(empty=True)), [photo], crop="auto")[0]
     assert prep.crop_method == "centre" and prep.object_box is None and prep.crop_box == [50, 0, 350, 300]
     assert "red.png: S-Net's window search found no object" in caplog.text
+
+
+def test_the_default_crops_by_alpha_only_and_never_runs_the_search(tmp_path, model):
+    """Without alpha the default (``alpha``) is the centred square: S-Net's search is opt-in (``auto``)."""
+    photo = read_photo(_red_object_photo(tmp_path / "red.png", [280, 180, 360, 250]))
+    finds_it = with_snet(model, OracleSNet())  # the search would find the red object (the test above)
+    prep = crop_photos(finds_it, [photo])[0]
+    assert prep.crop_method == "centre" and prep.object_box is None and prep.crop_box == [50, 0, 350, 300]
 
 
 def test_bbox_and_centre_override_the_automatic_crop(tmp_path, save_image):
@@ -218,5 +227,5 @@ def test_bbox_and_centre_override_the_automatic_crop(tmp_path, save_image):
     assert centred.crop_method == "centre" and centred.crop_box == [50, 0, 350, 300] and centred.object_box is None
     bad = crop_photos(None, [photo], bbox=(500, 0, 600, 10))[0]             # a box outside: that image fails
     assert "alpha.png: --bbox 500 0 600 10 lies outside the 400×300 image" in str(bad)
-    with pytest.raises(ValueError, match=r"crop='middle': expected one of \('auto', 'centre'\)"):
+    with pytest.raises(ValueError, match=r"crop='middle': expected one of \('alpha', 'auto', 'centre'\)"):
         crop_photos(None, [photo], crop="middle")
