@@ -131,6 +131,25 @@ def read_photo(path: str | os.PathLike) -> Photo:
         raise ImageError(f"{path}: cannot read image ({reason})") from exc
 
 
+def square_crop(image: Image.Image, square, size: int = INPUT_SIZE, keep=None) -> Image.Image:
+    """``square`` ``[x0, y0, x1, y1]`` (original pixels, x1/y1 exclusive) of the RGB ``image``, resized to
+    ``size``² (bicubic, antialiased); white where it lies outside the image, and outside ``keep`` (a box in the
+    same pixels) when one is given. The one way a square of a photo becomes a network input."""
+    width, height = image.size
+    x0, y0, x1, y1 = (int(v) for v in square)
+    kx0, ky0, kx1, ky1 = (0, 0, width, height) if keep is None else (int(v) for v in keep)
+    inside = (max(x0, kx0, 0), max(y0, ky0, 0), min(x1, kx1, width), min(y1, ky1, height))
+    if inside == (x0, y0, x1, y1):
+        out = image.crop(inside)
+    else:
+        out = Image.new("RGB", (x1 - x0, y1 - y0), (255, 255, 255))
+        if inside[0] < inside[2] and inside[1] < inside[3]:
+            out.paste(image.crop(inside), (inside[0] - x0, inside[1] - y0))
+    if out.size != (size, size):
+        out = out.resize((size, size), Image.Resampling.BICUBIC, reducing_gap=None)
+    return out
+
+
 def prepare(photo: Photo, bbox: tuple[int, int, int, int] | None = None, focal: float | None = None) -> Prepared:
     """One 128² network input of ``photo``: the largest centred square, or the square around ``bbox``
     (original pixels, x1/y1 exclusive; only its pixels kept, the rest of the square white), resized to 128².
@@ -143,15 +162,7 @@ def prepare(photo: Photo, bbox: tuple[int, int, int, int] | None = None, focal: 
         x0, y0, s = square_box(width, height, bbox)
     except ImageError as exc:
         raise ImageError(f"{photo.path}: {exc}") from None
-    if bbox is None:
-        square = image.crop((x0, y0, x0 + s, y0 + s))
-    else:  # only the box's pixels are kept; the rest of the square is white
-        square = Image.new("RGB", (s, s), (255, 255, 255))
-        bx0, by0, bx1, by1 = (max(int(bbox[0]), 0), max(int(bbox[1]), 0),
-                              min(int(bbox[2]), width), min(int(bbox[3]), height))
-        square.paste(image.crop((bx0, by0, bx1, by1)), (bx0 - x0, by0 - y0))
-    if s != INPUT_SIZE:
-        square = square.resize((INPUT_SIZE, INPUT_SIZE), Image.Resampling.BICUBIC, reducing_gap=None)
+    square = square_crop(image, (x0, y0, x0 + s, y0 + s), keep=bbox)  # only the box's pixels kept
     array = np.asarray(square, dtype=np.float32) / 255.0
     if focal is None:
         K = training_intrinsics()

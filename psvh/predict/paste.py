@@ -12,6 +12,7 @@ from PIL import Image
 
 from psvh.data.r2n2 import ALPHA_THRESHOLD
 from psvh.predict.autocrop import mask_boxes
+from psvh.predict.images import square_crop
 
 
 def cover(photo: np.ndarray, width: int, height: int, rng: np.random.Generator) -> np.ndarray:
@@ -59,13 +60,7 @@ def paste_centred(rgba: np.ndarray, background: np.ndarray, square, size: int = 
     (offset ``(h − size) // 2``, object at R2N2's scale); background: (H, W, 3) uint8 photo; square:
     ``[x0, y0, x1, y1]`` in its pixels (white where outside it), resized to ``size``² (bicubic) behind the
     view, which is blended over it by its alpha as the data module blends training backgrounds."""
-    height, width = background.shape[:2]
-    x0, y0, x1, y1 = (int(v) for v in square)
-    region = Image.new("RGB", (x1 - x0, y1 - y0), (255, 255, 255))
-    inside = (max(x0, 0), max(y0, 0), min(x1, width), min(y1, height))
-    if inside[0] < inside[2] and inside[1] < inside[3]:
-        region.paste(Image.fromarray(background).crop(inside), (inside[0] - x0, inside[1] - y0))
-    behind = np.asarray(region.resize((size, size), Image.Resampling.BICUBIC), np.float32) / 255.0
+    behind = np.asarray(square_crop(Image.fromarray(background), square, size), np.float32) / 255.0
     offset = (rgba.shape[0] - size) // 2
     view = rgba[offset:offset + size, offset:offset + size].astype(np.float32) / 255.0
     alpha = view[..., 3:]

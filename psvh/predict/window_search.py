@@ -32,6 +32,7 @@ from PIL import Image
 
 from psvh.predict.autocrop import (R2N2_FILL, SILHOUETTE_THRESHOLD, padded_square, input_to_original,
                                    margin_squares, silhouette_boxes)
+from psvh.predict.images import square_crop
 
 SCALES = (1.0, 0.7, 0.5, 0.35)  # window sides, as fractions of min(W, H), besides the padded full square
 STRIDE = 1 / 3                  # grid step, as a fraction of the window's side (at most; the grid is even)
@@ -73,19 +74,9 @@ def window_images(rgb: Image.Image, windows: np.ndarray, size: int = 128) -> tor
     """(M, 3, size, size) float32 RGB in [0, 1]: each window (M, 4) of ``rgb`` (a W × H RGB image) cut out and
     resized to ``size``² (bicubic, antialiased) as :func:`psvh.predict.images.prepare` makes the network's input
     of that square; parts outside the image white."""
-    width, height = rgb.size
     out = np.empty((len(windows), size, size, 3), np.uint8)
-    for n, (x0, y0, x1, y1) in enumerate(np.asarray(windows, np.int64).reshape(-1, 4).tolist()):
-        if x0 >= 0 and y0 >= 0 and x1 <= width and y1 <= height:
-            square = rgb.crop((x0, y0, x1, y1))
-        else:
-            square = Image.new("RGB", (x1 - x0, y1 - y0), (255, 255, 255))
-            inside = (max(x0, 0), max(y0, 0), min(x1, width), min(y1, height))
-            if inside[0] < inside[2] and inside[1] < inside[3]:
-                square.paste(rgb.crop(inside), (inside[0] - x0, inside[1] - y0))
-        if square.size != (size, size):
-            square = square.resize((size, size), Image.Resampling.BICUBIC, reducing_gap=None)
-        out[n] = np.asarray(square)
+    for n, window in enumerate(np.asarray(windows, np.int64).reshape(-1, 4).tolist()):
+        out[n] = np.asarray(square_crop(rgb, window, size))
     return torch.from_numpy(out).permute(0, 3, 1, 2).float().div_(255.0)
 
 
