@@ -67,10 +67,17 @@ def dataset_features(features: Features, dataset: R2N2Views, batch_size: int = 6
     return torch.cat(feats), torch.cat(models)
 
 
+def retrieval_database(features: Features, train: R2N2Views, batch_size: int = 64) -> tuple[Tensor, Tensor]:
+    """The retrieval database of a training split: ``features`` of its views on white
+    (:func:`clean_views`) → (P, F) float32 and each view's model index (P,) long."""
+    return dataset_features(features, clean_views(train), batch_size)
+
+
 def run_baselines(datamodule, features: Features | None = None,
                   silhouette_and_pose: SilhouetteAndPose | None = None, hull: nn.Module | None = None,
                   thresholds: Sequence[float] = DEFAULT_VOXEL_THRESHOLDS, metric: str = "cosine",
-                  batch_size: int = 64, baselines: Sequence[str] = BASELINES) -> BaselineResults:
+                  batch_size: int = 64, baselines: Sequence[str] = BASELINES,
+                  database: tuple[Tensor, Tensor] | None = None) -> BaselineResults:
     """Score the baselines on ``datamodule``'s test split, with its train split as the training set.
 
     datamodule: an :class:`~psvh.data.datamodule.R2N2DataModule` (``setup`` is called when it has no datasets).
@@ -79,6 +86,8 @@ def run_baselines(datamodule, features: Features | None = None,
         (:func:`~psvh.evaluation.baselines.predicted_silhouette_and_pose`); None leaves ``hull_predicted`` out.
     hull: the PSVH layer to build hulls with (the config's ``hull`` node; None = :class:`VisualHull` defaults).
     metric: retrieval metric, ``cosine`` or ``l2``. baselines: which of :data:`BASELINES` to run.
+    database: :func:`retrieval_database` of this train split with these ``features``, when the caller has it
+        already (None: computed here).
     """
     unknown = [b for b in baselines if b not in BASELINES]
     if unknown:
@@ -115,9 +124,9 @@ def run_baselines(datamodule, features: Features | None = None,
     if "image_retrieval" in wanted:
         def retrieval() -> dict:
             nonlocal retrieved
-            database, database_model = dataset_features(features, clean_views(train), batch_size)
+            database_features, database_model = database or retrieval_database(features, train, batch_size)
             query, query_model = dataset_features(features, test, batch_size)
-            retrieved = database_model[nearest_features(query, database, metric)]
+            retrieved = database_model[nearest_features(query, database_features, metric)]
             return score(train_voxels[retrieved], test_voxels[query_model], test_category[query_model])
 
         timed("image_retrieval", retrieval)
@@ -152,8 +161,15 @@ def baseline_metrics(test_datamodule, val_datamodule, coarse_model: nn.Module, m
 
     kwargs = dict(features=vnet_features(coarse_model), silhouette_and_pose=predicted_silhouette_and_pose(model),
                   hull=model.hull)
-    test = run_baselines(test_datamodule, **kwargs)
-    val = run_baselines(val_datamodule, **kwargs) if val_datamodule is not None else None
+    if not test_datamodule.datasets:
+        test_datamodule.setup("test")
+    train = test_datamodule.datasets["train"]
+    database = retrieval_database(kwargs["features"], train)  # once: val shares it where its train split is this one
+    test = run_baselines(test_datamodule, database=database, **kwargs)
+    val = None
+    if val_datamodule is not None:
+        shared = val_datamodule.datasets and val_datamodule.datasets.get("train") is train
+        val = run_baselines(val_datamodule, database=database if shared else None, **kwargs)
     out = {name: {"iou": blocks} for name, blocks in test.iou.items()}
     if val is not None:
         for name, entry in out.items():

@@ -230,6 +230,28 @@ def test_run_baselines_known_answers(all_split_datamodule):
         assert res.iou["category_prior"]["0.4"]["per_category"][CATS[c]] == round(sum(ious) / len(ious), 4)
 
 
+def test_a_given_retrieval_database_is_used_not_recomputed(all_split_datamodule):
+    """baseline_metrics computes the database once and gives it to the test and the val runs: run_baselines
+    then reads only the query images (the test split) through ``features``."""
+    from psvh.evaluation.baseline_runner import retrieval_database
+
+    dm = all_split_datamodule
+    seen = []
+
+    def features(images):
+        seen.append(images.shape[0])
+        return images.flatten(1)
+
+    database = retrieval_database(features, dm.datasets["train"], batch_size=3)
+    assert sum(seen) == len(dm.datasets["train"])
+    seen.clear()
+    given = run_baselines(dm, features=features, baselines=("image_retrieval",), database=database, batch_size=3)
+    assert sum(seen) == len(dm.datasets["test"])  # the queries only
+    computed = run_baselines(dm, features=lambda images: images.flatten(1), baselines=("image_retrieval",),
+                             batch_size=3)
+    assert given.iou == computed.iou and torch.equal(given.retrieved, computed.retrieved)
+
+
 def test_run_baselines_leaves_out_what_it_has_no_callable_for(all_split_datamodule):
     res = run_baselines(all_split_datamodule, baselines=("category_prior", "image_retrieval", "hull_predicted"))
     assert list(res.iou) == ["category_prior"] and res.retrieved.numel() == 0
