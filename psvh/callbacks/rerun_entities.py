@@ -8,7 +8,15 @@ logged as the grid ← camera transform (Rᵀ, −Rᵀ t) of the pose X = R q + 
 from __future__ import annotations
 
 import numpy as np
-import rerun as rr
+
+try:
+    import rerun as rr
+except ModuleNotFoundError as exc:  # the one place both users of rerun import it: say what to do
+    if exc.name != "rerun":
+        raise
+    raise ModuleNotFoundError("rerun-sdk is not installed: `pip install rerun-sdk` (in the dev extras), or train "
+                              "without the recording (callbacks=none, or ~callbacks.rerun to keep the other "
+                              "callbacks)", name="rerun") from None
 
 SILHOUETTE_ALPHA = 0.6
 SILHOUETTE_RGB = {"silhouette_gt": (0, 255, 0), "silhouette_pred": (255, 0, 255)}  # overlay colours

@@ -31,11 +31,10 @@ from typing import Any
 
 import lightning.pytorch as pl
 import numpy as np
-import rerun as rr
 import torch
 from lightning.fabric.utilities.apply_func import move_data_to_device
 
-from psvh.callbacks.rerun_entities import (SILHOUETTE_RGB, camera, grid_frame, silhouette_overlay, to_uint8,
+from psvh.callbacks.rerun_entities import (SILHOUETTE_RGB, camera, grid_frame, rr, silhouette_overlay, to_uint8,
                                            voxel_points)
 
 GRIDS = ("gt", "coarse", "hull", "refined")  # entity names under voxels/

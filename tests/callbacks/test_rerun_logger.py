@@ -166,3 +166,18 @@ def test_entity_names_are_safe_and_unique() -> None:
 def test_hydra_config_instantiates() -> None:
     callback = instantiate(OmegaConf.load(CONFIG).rerun)
     assert isinstance(callback, RerunLogger) and callback.num_samples == 4 and callback.filename == "recording.rrd"
+
+
+def test_without_rerun_sdk_the_error_says_what_to_do(monkeypatch):
+    """Training with the recording but without rerun-sdk (e.g. on a GPU machine that has only torch): one
+    ModuleNotFoundError naming the package and the two ways on, still with ``name == "rerun"`` for callers that
+    skip the recording (psvh.predict)."""
+    import importlib
+    import sys
+
+    monkeypatch.setitem(sys.modules, "rerun", None)  # import rerun → ModuleNotFoundError
+    for module in ("psvh.callbacks", "psvh.callbacks.rerun_logger", "psvh.callbacks.rerun_entities"):
+        monkeypatch.delitem(sys.modules, module, raising=False)
+    with pytest.raises(ModuleNotFoundError, match=r"pip install rerun-sdk.*callbacks=none") as info:
+        importlib.import_module("psvh.callbacks")
+    assert info.value.name == "rerun"
