@@ -11,9 +11,26 @@ The resolver is registered when :mod:`psvh` is imported, so every composition of
 
 from __future__ import annotations
 
+import platform
+
 from omegaconf import OmegaConf
 
 _CUDA_NAMES = ("gpu", "cuda")
+
+
+def cpu_name(cpuinfo: str | None = None) -> str:
+    """The CPU's model name (``model name`` in /proc/cpuinfo, what ``lscpu`` prints), else
+    :func:`platform.processor`. ``cpuinfo``: the text of /proc/cpuinfo (read when None). Every timing names it."""
+    if cpuinfo is None:
+        try:
+            with open("/proc/cpuinfo") as fh:
+                cpuinfo = fh.read()
+        except OSError:
+            cpuinfo = ""
+    for line in cpuinfo.splitlines():
+        if line.startswith("model name"):
+            return line.split(":", 1)[1].strip()
+    return platform.processor() or platform.machine()
 
 
 def cpu_precision(cpuinfo: str | None = None) -> str:

@@ -262,3 +262,11 @@ def test_sweep_launchers_compose(launcher, target):
     with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
         cfg = compose("config", overrides=["+stage=finetune", f"hydra/launcher={launcher}"], return_hydra_config=True)
     assert cfg.hydra.launcher._target_.endswith(target)
+
+
+def test_cpu_name_reads_the_model_name_line():
+    from psvh.precision import cpu_name
+
+    cpuinfo = "processor\t: 0\nvendor_id\t: AuthenticAMD\nmodel name\t: AMD EPYC 7B13\nflags\t\t: avx2\n"
+    assert cpu_name(cpuinfo) == "AMD EPYC 7B13"
+    assert cpu_name("processor\t: 0\n")  # no model name line: the platform's name, never empty

@@ -18,16 +18,10 @@ from psvh.gpu_check.hull import check_hull_devices
 from psvh.gpu_check.paper_step import check_paper_step
 from psvh.gpu_check.runner import Context, format_report, run_check, write_report
 from psvh.gpu_check.runs import check_bench, check_ddp_eval, check_predict, check_smoke_chain
+from psvh.precision import cpu_name
 
 CHECKS = {"smoke_chain": check_smoke_chain, "ddp_eval": check_ddp_eval, "hull_devices": check_hull_devices,
           "paper_step": check_paper_step, "predict": check_predict, "bench": check_bench}
-
-
-def _cpu_name() -> str:
-    try:
-        return next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
-    except (OSError, StopIteration):
-        return platform.processor() or platform.machine()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -53,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     report: dict = {"device": str(device), "gpu": torch.cuda.get_device_name() if device.type == "cuda" else None,
-                    "cpu": _cpu_name(), "torch": torch.__version__, "python": platform.python_version(),
+                    "cpu": cpu_name(), "torch": torch.__version__, "python": platform.python_version(),
                     "optional_modules": {m: importlib.util.find_spec(m) is not None
                                          for m in ("rerun", "trimesh", "embreex", "rtree")},
                     "checks": []}

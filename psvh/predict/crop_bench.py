@@ -27,7 +27,7 @@ measured four ways, IoU of V⁺ (V for a coarse checkpoint) at 0.4 against the G
 The photos are deterministic per ``--seed``. ``DIR/crop_bench.json`` holds the four means, ``ratio`` =
 auto_crop / pasted_centred (the headline), ``ratio_white`` = auto_crop / centred (which also counts the
 background's effect), per-category means, how each crop was chosen, how close the found object box came to the
-pasted one (box IoU, share within 4 px), per-image rows, the CPU (``lscpu`` model name) and the timings (with
+pasted one (box IoU, share within 4 px), per-image rows, the CPU (its model name, :func:`psvh.precision.cpu_name`) and the timings (with
 ``search_seconds_per_photo``: the auto crop's predict path less the centred square's, per photo);
 ``DIR/photos/`` keeps the pasted photos, ``DIR/centred/`` the references. ``DIR`` defaults to
 ``$PSVH_OUTPUT_ROOT/crop_bench/<timestamp>``.
@@ -38,8 +38,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import platform
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -49,6 +47,7 @@ import torch
 from PIL import Image
 
 from psvh.io import atomic_write_text
+from psvh.precision import cpu_name
 from psvh.predict.autocrop import box_iou, margin_squares
 from psvh.predict.images import Prepared
 from psvh.predict.paste import cover, paste_centred, paste_view
@@ -62,20 +61,6 @@ WAYS = ("centred", "pasted_centred", "auto_crop", "centre_crop")
 def spread(total: int, n: int) -> np.ndarray:
     """``min(n, total)`` distinct indices spread evenly over ``range(total)`` (int64, ascending)."""
     return np.unique(np.linspace(0, total - 1, min(n, total)).round().astype(np.int64))
-
-
-def cpu_name() -> str:
-    """The CPU's model name (``lscpu``, else /proc/cpuinfo, else :func:`platform.processor`)."""
-    for read in (lambda: subprocess.run(["lscpu"], capture_output=True, text=True, timeout=10).stdout,
-                 lambda: Path("/proc/cpuinfo").read_text()):
-        try:
-            lines = read().splitlines()
-        except (OSError, subprocess.SubprocessError):
-            continue
-        for line in lines:
-            if line.strip().lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    return platform.processor() or platform.machine()
 
 
 class Collector(Writer):
