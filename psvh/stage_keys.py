@@ -12,6 +12,7 @@ from pathlib import Path
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from psvh.config import upstream_of
+from psvh.data.augment import augment_enabled
 
 # What the train loader feeds beyond cfg.data, so a change there never reuses old checkpoints. 2: augmentation
 # varies per epoch (EpochShuffleSampler), train and test background photos are disjoint pools.
@@ -35,6 +36,8 @@ def _data_identity(cfg: DictConfig) -> dict:
     for k in ("synsets", "split_file"):  # unset (the default): left out
         if data.get(k) is None:
             data.pop(k, None)
+    if "augment" in data and not augment_enabled(data["augment"]):  # all off (the default): as before it existed
+        data.pop("augment")
     data["training_data_version"] = TRAINING_DATA_VERSION
     data["root"] = str(Path(data["root"]).resolve())
     return data

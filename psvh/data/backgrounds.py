@@ -11,6 +11,12 @@ photo names (scikit-image photo names, or paths relative to ``backgrounds_dir``)
 at least one left to train on. It depends only on the names, not on which photos load, so a photo that fails
 to read never moves another across the split. For the 14 scikit-image photos: camera, grass and rocket are
 held out; for a folder of 3 images, the third.
+
+Procedural backgrounds (:func:`procedural_background`, download-free) add to the training pool only, as a share
+of the training backgrounds (``data.augment.procedural_backgrounds``): linear gradients, fractal value noise,
+stripe and checker textures, and clutter (random rectangles, ellipses, polygons and lines over a gradient). A
+dozen photos are few to learn "the object is not the background" from; these vary colour, frequency and edges
+without limit. Val / test backgrounds stay the held-out photos.
 """
 
 from __future__ import annotations
@@ -19,7 +25,7 @@ import logging
 from pathlib import Path
 
 import numpy as np
-from PIL import Image
+from PIL import Image, ImageDraw
 
 log = logging.getLogger(__name__)
 
@@ -121,3 +127,97 @@ def random_crop(backgrounds: list[np.ndarray], size: int, rng: np.random.Generat
     y, x = rng.integers(h - size + 1), rng.integers(w - size + 1)
     crop = image[y:y + size, x:x + size]
     return crop[:, ::-1] if rng.random() < 0.5 else crop
+
+
+PROCEDURAL_KINDS = ("gradient", "noise", "texture", "clutter")
+
+
+def _colours(n: int, rng: np.random.Generator) -> np.ndarray:
+    """``n`` random RGB colours in [0, 1], (n, 3) float32: uniform in the cube, each pulled towards its grey by
+    a random amount, so that muted and saturated colours both occur."""
+    rgb = rng.random((n, 3))
+    grey = rgb.mean(axis=1, keepdims=True)
+    return (grey + rng.random((n, 1)) * (rgb - grey)).astype(np.float32)
+
+
+def _ramp(t: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A field ``t`` (H, W) in [0, 1] coloured along a ramp of two random colours: (H, W, 3) float32."""
+    c0, c1 = _colours(2, rng)
+    return c0 + t[..., None].astype(np.float32) * (c1 - c0)
+
+
+def _gradient(size: int, rng: np.random.Generator) -> np.ndarray:
+    angle = rng.uniform(0.0, 2.0 * np.pi)
+    y, x = np.mgrid[0:size, 0:size].astype(np.float32) / max(1, size - 1)
+    t = x * np.cos(angle) + y * np.sin(angle)
+    return _ramp((t - t.min()) / max(float(np.ptp(t)), 1e-6), rng)
+
+
+def _value_noise(size: int, rng: np.random.Generator) -> np.ndarray:
+    """Fractal value noise in [0, 1], (size, size): octaves of random grids (2² cells upwards) resized bicubically,
+    amplitude × a random persistence per octave."""
+    octaves, persistence = int(rng.integers(2, 6)), rng.uniform(0.35, 0.7)
+    start = int(rng.integers(1, 4))
+    field, amplitude = np.zeros((size, size), np.float32), 1.0
+    for o in range(octaves):
+        cells = min(size, 2 ** (start + o))
+        grid = Image.fromarray(rng.random((cells, cells)).astype(np.float32))
+        field += amplitude * np.asarray(grid.resize((size, size), Image.BICUBIC), dtype=np.float32)
+        amplitude *= persistence
+    return (field - field.min()) / max(float(np.ptp(field)), 1e-6)
+
+
+def _noise(size: int, rng: np.random.Generator) -> np.ndarray:
+    return _ramp(_value_noise(size, rng), rng)
+
+
+def _texture(size: int, rng: np.random.Generator) -> np.ndarray:
+    """Stripes (a sine of random period and orientation, hard or soft) or a checkerboard, rotated."""
+    angle, period = rng.uniform(0.0, np.pi), rng.uniform(4.0, size / 2)
+    y, x = np.mgrid[0:size, 0:size].astype(np.float32)
+    u = (x * np.cos(angle) + y * np.sin(angle)) * (2 * np.pi / period)
+    if rng.random() < 0.5:
+        v = (-x * np.sin(angle) + y * np.cos(angle)) * (2 * np.pi / period)
+        t = (np.sin(u) * np.sin(v) > 0).astype(np.float32)
+    else:
+        t = 0.5 + 0.5 * np.sin(u)
+        if rng.random() < 0.5:
+            t = (t > 0.5).astype(np.float32)
+    return _ramp(t, rng)
+
+
+def _clutter(size: int, rng: np.random.Generator) -> np.ndarray:
+    """Random rectangles, ellipses, polygons and lines in random colours over a gradient or noise."""
+    base = _gradient(size, rng) if rng.random() < 0.5 else _noise(size, rng)
+    canvas = Image.fromarray(np.round(base * 255).astype(np.uint8))
+    draw = ImageDraw.Draw(canvas)
+    for _ in range(int(rng.integers(3, 16))):
+        colour = tuple(int(c) for c in np.round(_colours(1, rng)[0] * 255))
+        shape = int(rng.integers(4))
+        x0, y0 = rng.uniform(-0.2, 1.0, size=2) * size
+        w, h = rng.uniform(0.05, 0.6, size=2) * size
+        if shape == 0:
+            draw.rectangle([x0, y0, x0 + w, y0 + h], fill=colour)
+        elif shape == 1:
+            draw.ellipse([x0, y0, x0 + w, y0 + h], fill=colour)
+        elif shape == 2:
+            corners = rng.uniform(-0.1, 1.1, size=(int(rng.integers(3, 7)), 2)) * size
+            draw.polygon([tuple(p) for p in corners], fill=colour)
+        else:
+            draw.line([x0, y0, x0 + w * rng.choice([-1, 1]), y0 + h], fill=colour,
+                      width=int(rng.integers(1, max(2, size // 16))))
+    return np.asarray(canvas, dtype=np.float32) / 255.0
+
+
+_PROCEDURAL = {"gradient": _gradient, "noise": _noise, "texture": _texture, "clutter": _clutter}
+
+
+def procedural_background(size: int, rng: np.random.Generator, kind: str | None = None) -> np.ndarray:
+    """A download-free ``size``² background (uint8, H×W×3) of a random kind of :data:`PROCEDURAL_KINDS` (or
+    ``kind``), a function of ``rng``'s state only."""
+    if kind is None:
+        kind = PROCEDURAL_KINDS[int(rng.integers(len(PROCEDURAL_KINDS)))]
+    if kind not in _PROCEDURAL:
+        raise ValueError(f"procedural background kind must be one of {PROCEDURAL_KINDS}, got {kind!r}")
+    image = _PROCEDURAL[kind](size, rng)
+    return np.round(np.clip(image, 0.0, 1.0) * 255.0).astype(np.uint8)

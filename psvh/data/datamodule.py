@@ -22,6 +22,7 @@ from lightning.pytorch.accelerators import CUDAAccelerator
 from lightning.pytorch.utilities.rank_zero import rank_zero_only
 from torch.utils.data import DataLoader
 
+from psvh.data.augment import ImageAugment, as_augment
 from psvh.data.backgrounds import load_backgrounds
 from psvh.data.dataset import BadDataError, ModelIndex, R2N2Views, build_index
 from psvh.data.loaders import rank_batch_size, rank_loader, resolve_num_workers
@@ -61,6 +62,10 @@ class R2N2DataModule(L.LightningDataModule):
         crop_shift: max random crop shift in training (pixels; updates t_u, t_v).
         background_prob: fraction of training images on natural-image crops (paper: 0.5).
         backgrounds_dir: folder of photos (e.g. SUN397); None = scikit-image's bundled photos.
+        augment: training-image augmentation (:class:`psvh.data.augment.ImageAugment` or its fields: colour
+            jitter, gamma, blur, noise, JPEG, procedural backgrounds), applied to the train split only, after
+            the background blend; val and test items are never augmented. None or all-off = none (the
+            default, ``conf/data/augment/none.yaml``).
         test_background: ``clean`` or ``images`` (natural-image crops, fixed per item; paper Table 2).
         test_split: which split ``test_dataloader`` serves: ``test``, ``val`` or ``all`` (every model, e.g.
             for a handful of real models).
@@ -87,7 +92,7 @@ class R2N2DataModule(L.LightningDataModule):
                  test_background: str = "clean", test_split: str = "test", views: int | None = None,
                  max_models_per_category: int | None = None, on_bad_file: str = "error", seed: int = 0,
                  splits: str = "protocol", cache_dir: str | None = None, synsets: dict | None = None,
-                 split_file: str | None = None):
+                 split_file: str | None = None, augment: ImageAugment | dict | None = None):
         super().__init__()
         self.root = Path(root)
         extra = {str(name): str(folder) for name, folder in (synsets or {}).items()}
@@ -105,6 +110,7 @@ class R2N2DataModule(L.LightningDataModule):
         self.eval_batch_size = eval_batch_size or batch_size
         self.image_size, self.crop_shift, self.background_prob = image_size, crop_shift, background_prob
         self.backgrounds_dir = backgrounds_dir
+        self.augment = as_augment(augment)  # None when it changes nothing
         if test_background not in ("clean", "images"):
             raise ValueError(f"data.test_background must be 'clean' or 'images', got {test_background!r}")
         if test_split not in ("test", "val", "all"):
@@ -224,7 +230,8 @@ class R2N2DataModule(L.LightningDataModule):
             self.datasets[name] = R2N2Views(
                 index, self.image_size, crop_shift=self.crop_shift if train else 0, background_prob=use_bg,
                 backgrounds=backgrounds["train" if train else "heldout"],
-                seed=self.seed + (0 if train else 1000 + SPLITS.index(name)), deterministic=not train)
+                seed=self.seed + (0 if train else 1000 + SPLITS.index(name)), deterministic=not train,
+                augment=self.augment if train else None)
         if self.problems and self.on_bad_file == "error":
             self.datasets = {}
             raise BadDataError(self.problems)

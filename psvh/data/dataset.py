@@ -7,7 +7,9 @@ only crops, blends and converts arrays — no file parsing in the training loop.
 Item layout (one view; frames and units in :mod:`psvh.geometry`):
 
 * ``image``: float32 (3, 128, 128) in [0, 1], the rendering centre-cropped 137 → 128 and composited on a plain
-  white background or, with probability ``background_prob``, on a random natural-image crop;
+  white background or, with probability ``background_prob``, on a random natural-image crop (or, for a share
+  ``augment.procedural_backgrounds`` of those, a procedural background); training images are then augmented
+  (:mod:`psvh.data.augment`: colour, gamma, blur, noise, JPEG; none by default, never in evaluation);
 * ``silhouette``: float32 (1, 128, 128), alpha > ``ALPHA_THRESHOLD`` (127);
 * ``voxels``: float32 (1, 32, 32, 32) in {0, 1}, indexed [x, y, z] of the unit grid;
 * ``pose``: float32 (6,) GT pose in grid units for this crop; ``K``: float32 (3, 3) of the crop;
@@ -29,7 +31,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, Sampler
 
-from psvh.data.backgrounds import random_crop
+from psvh.data.augment import ImageAugment, as_augment
+from psvh.data.backgrounds import procedural_background, random_crop
 from psvh.data.r2n2 import ALPHA_THRESHOLD, ModelRecord, Problem, R2N2Error, load_model_views_or_problem
 from psvh.geometry import crop_intrinsics, r2n2_intrinsics, r2n2_pose
 
@@ -158,18 +161,26 @@ class R2N2Views(Dataset):
         in-plane translation of the object).
     background_prob: probability of a natural-image background (else plain white).
     backgrounds: list of uint8 photos (required when background_prob > 0).
+    augment: the training image augmentation (:class:`psvh.data.augment.ImageAugment`, or its fields), drawn
+        after the crop and the background from the same per-item generator; None or all-off = none. Training
+        only: an enabled one with ``deterministic=True`` is an error.
     seed: base seed; with ``deterministic=True`` (evaluation) each item's background is a fixed function of
         its index, so test sets with backgrounds are identical across runs.
 
     An item index is an int (epoch ``self.epoch``, 0 unless :meth:`set_epoch` was called) or an
-    ``(epoch, item)`` pair from :class:`EpochShuffleSampler`; training crops and backgrounds are drawn from
-    ``(seed, epoch, item, torch.initial_seed())``.
+    ``(epoch, item)`` pair from :class:`EpochShuffleSampler`; training crops, backgrounds and augmentation
+    are drawn from ``(seed, epoch, item, torch.initial_seed())``.
     """
 
     def __init__(self, index: ModelIndex, image_size: int = 128, crop_shift: int = 0,
                  background_prob: float = 0.0, backgrounds: list[np.ndarray] | None = None, seed: int = 0,
-                 deterministic: bool = False):
+                 deterministic: bool = False, augment: ImageAugment | dict | None = None):
         self.index, self.image_size, self.crop_shift = index, image_size, int(crop_shift)
+        self.augment = as_augment(augment)
+        if self.augment is not None and deterministic:
+            raise ValueError("image augmentation is for training items only; evaluation items "
+                             "(deterministic=True) are never augmented: pass augment=None")
+        self.procedural = self.augment.procedural_backgrounds if self.augment is not None else 0.0
         self.background_prob, self.backgrounds = background_prob, backgrounds or []
         if background_prob > 0 and not self.backgrounds:
             raise ValueError("background_prob > 0 needs background images")
@@ -208,10 +219,15 @@ class R2N2Views(Dataset):
         rgba = self.index.rgba[m, v, y0:y0 + s, x0:x0 + s]
         alpha = rgba[..., 3:4].astype(np.float32) / 255.0
         if self.background_prob > 0 and rng.random() < self.background_prob:
-            background = random_crop(self.backgrounds, s, rng).astype(np.float32) / 255.0
+            if self.procedural > 0 and rng.random() < self.procedural:
+                background = procedural_background(s, rng).astype(np.float32) / 255.0
+            else:
+                background = random_crop(self.backgrounds, s, rng).astype(np.float32) / 255.0
         else:
             background = np.float32(1.0)
         image = rgba[..., :3].astype(np.float32) / 255.0 * alpha + background * (1.0 - alpha)
+        if self.augment is not None and self.augment.image_ops_enabled:
+            image = self.augment(image, rng)  # the composited RGB only: silhouette, voxels, pose untouched
         pose = self.pose[m, v].clone()
         pose[3] -= dx  # the crop window moved right by dx ⇒ the object centre moves left in the crop
         pose[4] -= dy
