@@ -152,8 +152,8 @@ class ImageAugment:
         self.brightness, self.contrast, self.saturation = float(brightness), float(contrast), float(saturation)
         self.hue, self.gamma, self.noise_std = float(hue), float(gamma), float(noise_std)
         self.blur_prob, self.jpeg_prob = float(blur_prob), float(jpeg_prob)
-        self.blur_sigma = _range("blur_sigma", list(blur_sigma), 1e-3, 10.0)
-        self.jpeg_quality = tuple(int(q) for q in _range("jpeg_quality", list(jpeg_quality), 1, 95))
+        self.blur_sigma = _range("blur_sigma", blur_sigma, 1e-3, 10.0)
+        self.jpeg_quality = tuple(int(q) for q in _range("jpeg_quality", jpeg_quality, 1, 95))
         self.procedural_backgrounds = float(procedural_backgrounds)
 
     @property

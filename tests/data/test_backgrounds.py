@@ -1,4 +1,4 @@
-"""Background photo pools (psvh.data.backgrounds): test backgrounds are held out from training."""
+"""Background pools (psvh.data.backgrounds): test photos are held out from training; procedural backgrounds."""
 
 from __future__ import annotations
 
@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from psvh.data.backgrounds import SKIMAGE_PHOTOS, load_backgrounds, split_pool
+from psvh.data.backgrounds import (PROCEDURAL_KINDS, SKIMAGE_PHOTOS, load_backgrounds, procedural_background,
+                                   split_pool)
 
 
 def test_split_pool_is_disjoint_deterministic_and_covers_the_list():
@@ -60,3 +61,19 @@ def test_datamodule_blends_train_and_test_images_from_disjoint_pools(tiny_r2n2, 
 def test_unknown_pool_is_an_error():
     with pytest.raises(ValueError, match="pool must be one of"):
         load_backgrounds(pool="test")
+
+
+@pytest.mark.parametrize("kind", PROCEDURAL_KINDS)
+def test_procedural_backgrounds_are_deterministic_and_vary(kind):
+    images = [procedural_background(64, np.random.default_rng(s), kind) for s in range(4)]
+    assert all(im.shape == (64, 64, 3) and im.dtype == np.uint8 for im in images)
+    assert np.array_equal(images[0], procedural_background(64, np.random.default_rng(0), kind))
+    assert len({im.tobytes() for im in images}) == 4  # another draw, another background
+    assert all(im.reshape(-1, 3).std(axis=0).max() > 2 for im in images)  # not one flat colour
+
+
+def test_procedural_background_draws_every_kind_and_rejects_unknown_ones():
+    rng = np.random.default_rng(0)
+    assert len({procedural_background(32, rng).tobytes() for _ in range(12)}) == 12
+    with pytest.raises(ValueError, match="kind must be one of"):
+        procedural_background(32, rng, "plasma")
