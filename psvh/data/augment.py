@@ -9,9 +9,10 @@ augmented item is the same for the same seed and epoch, in the main process or i
 Images: float32 (H, W, 3) RGB in [0, 1]; every op returns a new float32 array of the same shape, clipped to
 [0, 1]. Grey is the Rec. 601 luma ``0.299 R + 0.587 G + 0.114 B`` (torchvision's ``rgb_to_grayscale``).
 
-Order within one image, fixed: brightness → contrast → saturation → hue → gamma → blur → noise → JPEG (the
-scene's light and colour, then the lens, then the sensor, then the encoder). Only enabled ops draw numbers, so
-turning one op on leaves the draws of the crop and background before it unchanged; an all-off
+Order within one image, fixed: brightness → contrast → saturation → hue (one affine map,
+:func:`jitter_colour`) → gamma → blur → noise → JPEG (the scene's light and colour, then the lens, then the
+sensor, then the encoder). Only enabled ops draw numbers, so turning one op on leaves the draws of the crop and
+background before it unchanged; an all-off
 :class:`ImageAugment` is the identity and the data module does not even call it (:attr:`ImageAugment.enabled`).
 
 The data config's ``augment`` group (``conf/data/augment/``: ``none``, the default, and ``sim_to_real``) builds
@@ -28,9 +29,14 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from PIL import Image
 from scipy.ndimage import gaussian_filter
+from scipy.special import ndtri
 
 LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
 BLUR_TRUNCATE = 3.0  # the Gaussian kernel's radius in sigmas: round(3 sigma) pixels each side
+# standard normal quantiles of 2^16 equiprobable levels, rescaled to unit variance (tails at ±4.3): a uint16 draw
+# indexes them, 3x cheaper than numpy's float32 standard_normal
+NORMAL_LEVELS = ndtri((np.arange(2 ** 16) + 0.5) / 2 ** 16).astype(np.float32)
+NORMAL_LEVELS /= NORMAL_LEVELS.std()
 
 
 def _check_image(image: np.ndarray) -> None:
@@ -78,9 +84,24 @@ def rotate_hue(image: np.ndarray, turns: float) -> np.ndarray:
     return _clip(image @ hue_matrix(turns).T)
 
 
+def jitter_colour(image: np.ndarray, brightness: float = 1.0, contrast: float = 1.0, saturation: float = 1.0,
+                  turns: float = 0.0) -> np.ndarray:
+    """Brightness, contrast, saturation and hue in that order as one affine map, clipped once at the end:
+    ``M x + (1 − c) · b · mean(grey(x))`` with ``M = c · b · R_hue · S`` (each op is linear in x except the
+    contrast's mean, and greys stay grey under S and R). Equal to :func:`adjust_brightness`, ...,
+    :func:`rotate_hue` in turn wherever those clip nothing; 4× cheaper."""
+    s = np.float32(saturation)
+    S = s * np.eye(3, dtype=np.float32) + (np.float32(1.0) - s) * np.outer(np.ones(3, np.float32), LUMA)
+    M = np.float32(contrast * brightness) * (hue_matrix(turns) @ S)
+    offset = np.float32((1.0 - contrast) * brightness) * np.float32(grey(image).mean()) if contrast != 1 else 0
+    return _clip(image @ M.T + offset)
+
+
 def adjust_gamma(image: np.ndarray, gamma: float) -> np.ndarray:
-    """``x ** gamma``: gamma < 1 brightens the mid-tones (over-exposure), > 1 darkens them; 0 and 1 stay."""
-    return _clip(np.power(image, np.float32(gamma)))
+    """``x ** gamma``: gamma < 1 brightens the mid-tones (over-exposure), > 1 darkens them; 0 and 1 stay.
+    Computed as ``exp(gamma · log x)`` (numpy's vectorised exp and log: twice as fast as its float32 power)."""
+    with np.errstate(divide="ignore"):  # log 0 = -inf, exp(-inf) = 0
+        return _clip(np.exp(np.log(image) * np.float32(gamma)))
 
 
 def gaussian_blur(image: np.ndarray, sigma: float) -> np.ndarray:
@@ -92,8 +113,10 @@ def gaussian_blur(image: np.ndarray, sigma: float) -> np.ndarray:
 
 def add_noise(image: np.ndarray, std: float, rng: np.random.Generator) -> np.ndarray:
     """Additive Gaussian noise of standard deviation ``std`` (image units), independent per pixel and
-    channel (a sensor's read noise), clipped."""
-    noise = rng.standard_normal(image.shape, dtype=np.float32)
+    channel (a sensor's read noise), clipped. The normal draws are :data:`NORMAL_LEVELS` indexed by uniform
+    uint16 draws (a 2^16-level inverse CDF)."""
+    levels = np.frombuffer(rng.bytes(2 * image.size), dtype=np.uint16)
+    noise = np.take(NORMAL_LEVELS, levels).reshape(image.shape)
     return _clip(image + np.float32(std) * noise)
 
 
@@ -180,14 +203,11 @@ class ImageAugment:
         the module docstring's order (only enabled ops draw)."""
         _check_image(image)
         out = image.copy()
-        if self.brightness > 0:
-            out = adjust_brightness(out, self._factor(self.brightness, rng))
-        if self.contrast > 0:
-            out = adjust_contrast(out, self._factor(self.contrast, rng))
-        if self.saturation > 0:
-            out = adjust_saturation(out, self._factor(self.saturation, rng))
-        if self.hue > 0:
-            out = rotate_hue(out, float(rng.uniform(-self.hue, self.hue)))
+        colour = [self._factor(spread, rng) if spread > 0 else 1.0
+                  for spread in (self.brightness, self.contrast, self.saturation)]
+        colour.append(float(rng.uniform(-self.hue, self.hue)) if self.hue > 0 else 0.0)
+        if colour != [1.0, 1.0, 1.0, 0.0]:
+            out = jitter_colour(out, *colour)
         if self.gamma > 0:
             out = adjust_gamma(out, math.exp(rng.uniform(-self.gamma, self.gamma)))
         if self.blur_prob > 0 and rng.random() < self.blur_prob:

@@ -21,6 +21,7 @@ without limit. Val / test backgrounds stay the held-out photos.
 
 from __future__ import annotations
 
+import functools
 import logging
 from pathlib import Path
 
@@ -132,6 +133,14 @@ def random_crop(backgrounds: list[np.ndarray], size: int, rng: np.random.Generat
 PROCEDURAL_KINDS = ("gradient", "noise", "texture", "clutter")
 
 
+@functools.lru_cache(maxsize=4)
+def _pixel_grid(size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Row and column coordinates (size, size) float32, read-only (cached: every procedural background uses them)."""
+    y, x = np.mgrid[0:size, 0:size].astype(np.float32)
+    y.flags.writeable = x.flags.writeable = False
+    return y, x
+
+
 def _colours(n: int, rng: np.random.Generator) -> np.ndarray:
     """``n`` random RGB colours in [0, 1], (n, 3) float32: uniform in the cube, each pulled towards its grey by
     a random amount, so that muted and saturated colours both occur."""
@@ -143,27 +152,31 @@ def _colours(n: int, rng: np.random.Generator) -> np.ndarray:
 def _ramp(t: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """A field ``t`` (H, W) in [0, 1] coloured along a ramp of two random colours: (H, W, 3) float32."""
     c0, c1 = _colours(2, rng)
-    return c0 + t[..., None].astype(np.float32) * (c1 - c0)
+    t = t.astype(np.float32, copy=False)
+    # per channel, then stacked: numpy's broadcast over an innermost axis of 3 is ~8x slower
+    return np.stack([c0[i] + t * (c1[i] - c0[i]) for i in range(3)], axis=-1)
 
 
 def _gradient(size: int, rng: np.random.Generator) -> np.ndarray:
     angle = rng.uniform(0.0, 2.0 * np.pi)
-    y, x = np.mgrid[0:size, 0:size].astype(np.float32) / max(1, size - 1)
-    t = x * np.cos(angle) + y * np.sin(angle)
+    y, x = _pixel_grid(size)
+    t = x * np.float32(np.cos(angle)) + y * np.float32(np.sin(angle))
     return _ramp((t - t.min()) / max(float(np.ptp(t)), 1e-6), rng)
 
 
 def _value_noise(size: int, rng: np.random.Generator) -> np.ndarray:
-    """Fractal value noise in [0, 1], (size, size): octaves of random grids (2² cells upwards) resized bicubically,
-    amplitude × a random persistence per octave."""
+    """Fractal value noise in [0, 1], (size, size): octaves of random grids (2¹–2⁷ cells a side) resized
+    bicubically, amplitude × a random persistence per octave; summed at ≤ 32² and resized once (the finest
+    octave's cells are then ≥ size/32 pixels)."""
     octaves, persistence = int(rng.integers(2, 6)), rng.uniform(0.35, 0.7)
-    start = int(rng.integers(1, 4))
-    field, amplitude = np.zeros((size, size), np.float32), 1.0
+    start, work = int(rng.integers(1, 4)), min(size, 32)
+    field, amplitude = np.zeros((work, work), np.float32), 1.0
     for o in range(octaves):
-        cells = min(size, 2 ** (start + o))
+        cells = min(work, 2 ** (start + o))
         grid = Image.fromarray(rng.random((cells, cells)).astype(np.float32))
-        field += amplitude * np.asarray(grid.resize((size, size), Image.BICUBIC), dtype=np.float32)
+        field += amplitude * np.asarray(grid.resize((work, work), Image.BICUBIC), dtype=np.float32)
         amplitude *= persistence
+    field = np.asarray(Image.fromarray(field).resize((size, size), Image.BICUBIC), dtype=np.float32)
     return (field - field.min()) / max(float(np.ptp(field)), 1e-6)
 
 
@@ -174,10 +187,11 @@ def _noise(size: int, rng: np.random.Generator) -> np.ndarray:
 def _texture(size: int, rng: np.random.Generator) -> np.ndarray:
     """Stripes (a sine of random period and orientation, hard or soft) or a checkerboard, rotated."""
     angle, period = rng.uniform(0.0, np.pi), rng.uniform(4.0, size / 2)
-    y, x = np.mgrid[0:size, 0:size].astype(np.float32)
-    u = (x * np.cos(angle) + y * np.sin(angle)) * (2 * np.pi / period)
+    y, x = _pixel_grid(size)
+    cos, sin, scale = (np.float32(v) for v in (np.cos(angle), np.sin(angle), 2 * np.pi / period))
+    u = (x * cos + y * sin) * scale
     if rng.random() < 0.5:
-        v = (-x * np.sin(angle) + y * np.cos(angle)) * (2 * np.pi / period)
+        v = (y * cos - x * sin) * scale
         t = (np.sin(u) * np.sin(v) > 0).astype(np.float32)
     else:
         t = 0.5 + 0.5 * np.sin(u)

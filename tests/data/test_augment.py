@@ -11,7 +11,7 @@ import torch
 
 from psvh.data.augment import (ImageAugment, add_noise, adjust_brightness, adjust_contrast, adjust_gamma,
                                adjust_saturation, as_augment, augment_enabled, gaussian_blur, hue_matrix,
-                               jpeg_roundtrip, rotate_hue)
+                               jitter_colour, jpeg_roundtrip, rotate_hue)
 
 SIM_TO_REAL = dict(brightness=0.3, contrast=0.3, saturation=0.5, hue=0.05, gamma=0.3, blur_prob=0.3,
                    noise_std=0.03, jpeg_prob=0.3, procedural_backgrounds=0.5)
@@ -63,6 +63,18 @@ def test_hue_third_turn_cycles_red_green_blue_and_keeps_greys():
     np.testing.assert_allclose(rotate_hue(image, 1.0), image, atol=1e-5)
 
 
+def test_jitter_colour_is_the_four_ops_in_turn_where_nothing_clips():
+    image = 0.3 + 0.4 * _image(6)  # mid-range: small factors clip nothing
+    b, c, s, h = 1.1, 0.8, 1.2, 0.04
+    expected = rotate_hue(adjust_saturation(adjust_contrast(adjust_brightness(image, b), c), s), h)
+    assert 0 < expected.min() and expected.max() < 1
+    np.testing.assert_allclose(jitter_colour(image, b, c, s, h), expected, atol=2e-6)
+    assert np.array_equal(jitter_colour(image), image)
+    # and it clips once: white times 1.5 is white, black stays black
+    extremes = np.stack([np.ones((2, 2)), np.zeros((2, 2)), np.ones((2, 2))], -1).astype(np.float32)
+    assert jitter_colour(extremes, 1.5).max() == 1 and jitter_colour(extremes, 1.5)[..., 1].max() == 0
+
+
 def test_gamma_on_known_values():
     values = np.array([0.0, 0.25, 0.5, 1.0], np.float32).reshape(1, 4, 1).repeat(3, axis=2)
     np.testing.assert_allclose(adjust_gamma(values, 0.5)[0, :, 0], [0.0, 0.5, math.sqrt(0.5), 1.0], atol=1e-6)
@@ -89,6 +101,9 @@ def test_noise_std_measured_over_a_large_image():
     noisy = add_noise(image, 0.05, np.random.default_rng(0))
     residual = noisy.astype(np.float64) - 0.5
     assert abs(residual.std() - 0.05) < 0.05 * 0.01 and abs(residual.mean()) < 1e-3
+    within = [np.mean(np.abs(residual) < k * 0.05) for k in (1, 2, 3)]  # Gaussian: 68.27 %, 95.45 %, 99.73 %
+    np.testing.assert_allclose(within, [0.6827, 0.9545, 0.9973], atol=3e-3)
+    assert not np.array_equal(residual[..., 0], residual[..., 1])  # independent per channel
     assert np.array_equal(noisy, add_noise(image, 0.05, np.random.default_rng(0)))
 
 
