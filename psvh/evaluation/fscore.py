@@ -23,25 +23,32 @@ One sample at threshold ``t``:
    8192 points on a typical 32³ surface (≈ 2,000 voxel faces) the points lie ≈ 0.5 voxel apart, more than the
    0.32-voxel threshold: F@1 % at 32³ is partly a sampling-density measure, as in the field's code, which also
    samples 8192 points.
-5. **Score.** Precision P = fraction of predicted points within ``distance`` (≤) of some GT point, recall R =
-   fraction of GT points within ``distance`` of some predicted point (nearest neighbours by
-   ``scipy.spatial.cKDTree``); F = 2PR / (P + R), 0 where P + R = 0. A prediction with no surface (nothing
-   ≥ t) scores 0 against a non-empty GT and vice versa; both empty scores 1, mirroring IoU's both-empty rule.
+5. **Score.** Precision P = fraction of predicted points within ``distance`` (≤, of ``sqrt(dx² + dy² + dz²)`` in
+   float64) of some GT point, recall R = fraction of GT points within ``distance`` of some predicted point;
+   F = 2PR / (P + R), 0 where P + R = 0. A prediction with no surface (nothing ≥ t) scores 0 against a non-empty
+   GT and vice versa; both empty scores 1, mirroring IoU's both-empty rule.
 
-Computed on the CPU in float64, one marching cubes per grid (GT once per sample, prediction once per
-threshold that changes the occupancy). Cost on a 2-core CPU shared with other work, a smooth 32³ ellipsoid
-prediction, 4 thresholds: median ≈ 60 ms per sample with 4,096 points, ≈ 100 ms with 8,192, of which the
-KD-tree queries take about half and marching cubes ≈ 3 ms per grid. ``compute()`` of :class:`VoxelFScore` has the 0-d caveat of :mod:`psvh.evaluation.metrics`:
+Computed on the CPU in float64. Only "is some point within ``distance``?" is asked, never the nearest one: the GT
+points are hashed into cells of side ≥ ``distance`` and every (prediction, GT) pair in neighbouring cells is
+tested once, which answers P and R together (the values are those of ``scipy.spatial.cKDTree`` queries both
+ways, bit for bit: ``tests/evaluation/test_fscore.py``). Per sample, the GT surface and its cells are built
+once (and reused across the views of a model, which share the grid, and across V and V⁺: a small cache keyed by
+the grid), a prediction's surface once per threshold that changes the occupancy, and marching cubes runs on the
+occupied box only. Cost, CPU time per grid at the 4 thresholds with 8,192 points (smooth 32³ predictions, a
+2-core AMD EPYC shared with two trainings): ≈ 24 ms with the GT shared by the views of a model, ≈ 29 ms
+without; the first implementation (whole-grid marching cubes, two KD-tree queries per threshold) took
+≈ 66 ms. ``compute()`` of :class:`VoxelFScore` has the 0-d caveat of :mod:`psvh.evaluation.metrics`:
 torchmetrics squeezes 1-element results, so read ``per_category`` as ``.reshape(C, T)``.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 import torch
-from scipy.spatial import cKDTree
 from skimage.measure import marching_cubes
 from torch import Tensor
 from torchmetrics import Metric
@@ -56,6 +63,58 @@ FSCORE_SEED = 0
 
 
 # ---------------------------------------------------------------------------------------------- surface
+class _Draws(NamedTuple):
+    """The sampler's random numbers for ``(num_points, seed)``, drawn once: ``u = default_rng(seed).random((3, N))``
+    as in every surface, reordered by ``order`` (``u[0]`` ascending: sorted needles make the triangle search
+    cheaper and put the points in triangle order, i.e. spatially coherent)."""
+
+    order: np.ndarray       # (N,) argsort of u[0]
+    u0: np.ndarray          # (N,) u[0][order]
+    r1: np.ndarray          # (N,) sqrt(u[1])[order]
+    r2: np.ndarray          # (N,) u[2][order]
+
+
+@functools.lru_cache(maxsize=4)
+def _draws(num_points: int, seed: int) -> _Draws:
+    u = np.random.default_rng(seed).random((3, num_points))
+    order = np.argsort(u[0], kind="stable")
+    draws = _Draws(order, u[0][order], np.sqrt(u[1])[order], u[2][order])
+    for a in draws:
+        a.flags.writeable = False
+    return draws
+
+
+def _triangles(occupancy: np.ndarray) -> np.ndarray:
+    """(F, 3, 3) float64 marching-cubes triangles of a non-empty binary grid, in the one-voxel-padded grid's index
+    coordinates. Meshed on the occupied bounding box (padded by one empty voxel) and shifted back: the cubes
+    outside it are empty and emit nothing, so the triangles (values and order) are those of the whole padded
+    grid, at a fraction of its cost (vertex coordinates are half-integers, exact in float32 and after the shift)."""
+    lo = np.array([np.flatnonzero(occupancy.any(axis=tuple(a for a in range(3) if a != k)))[[0, -1]]
+                   for k in range(3)])                                      # (3, 2) first/last occupied index
+    box = occupancy[lo[0, 0]:lo[0, 1] + 1, lo[1, 0]:lo[1, 1] + 1, lo[2, 0]:lo[2, 1] + 1]
+    verts, faces, _, _ = marching_cubes(np.pad(box.astype(np.float32), 1), level=0.5)
+    return (verts.astype(np.float64) + lo[:, 0])[faces]
+
+
+def _sample_surface(occupancy: np.ndarray, num_points: int, seed: int, triangle_order: bool) -> np.ndarray:
+    """:func:`surface_points` of a non-empty grid; ``triangle_order``: the same points in triangle order."""
+    D = occupancy.shape[0]
+    tri = _triangles(occupancy)
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=-1)
+    cumulative = np.cumsum(area)
+    draws = _draws(num_points, seed)
+    pick = np.minimum(np.searchsorted(cumulative, draws.u0 * cumulative[-1], side="right"), len(area) - 1)
+    r1, r2 = draws.r1, draws.r2
+    a, b, c = tri[pick, 0], tri[pick, 1], tri[pick, 2]
+    points = (1 - r1)[:, None] * a + (r1 * (1 - r2))[:, None] * b + (r1 * r2)[:, None] * c
+    points = (points - 0.5) / D - 0.5                                      # padded index j → (j − 1 + ½)/D − ½
+    if triangle_order:
+        return points
+    out = np.empty_like(points)
+    out[draws.order] = points                                              # back to the draws' order
+    return out
+
+
 def surface_points(occupancy: np.ndarray, num_points: int = FSCORE_NUM_POINTS,
                    seed: int = FSCORE_SEED) -> np.ndarray:
     """Points sampled uniformly by area on the marching-cubes surface of a binary grid.
@@ -70,40 +129,100 @@ def surface_points(occupancy: np.ndarray, num_points: int = FSCORE_NUM_POINTS,
         raise ValueError(f"num_points must be ≥ 1, got {num_points}")
     if not occupancy.any():
         return np.zeros((0, 3))
-    D = occupancy.shape[0]
-    padded = np.pad(occupancy.astype(np.float32), 1)
-    verts, faces, _, _ = marching_cubes(padded, level=0.5)
-    tri = verts.astype(np.float64)[faces]                                   # (F, 3, 3) padded voxel indices
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=-1)
-    rng = np.random.default_rng(seed)
-    cumulative = np.cumsum(area)
-    u = rng.random((3, num_points))
-    pick = np.minimum(np.searchsorted(cumulative, u[0] * cumulative[-1], side="right"), len(area) - 1)
-    r1, r2 = np.sqrt(u[1]), u[2]
-    a, b, c = tri[pick, 0], tri[pick, 1], tri[pick, 2]
-    points = (1 - r1)[:, None] * a + (r1 * (1 - r2))[:, None] * b + (r1 * r2)[:, None] * c
-    return (points - 0.5) / D - 0.5                                        # padded index j → (j − 1 + ½)/D − ½
+    return _sample_surface(occupancy.astype(bool), int(num_points), int(seed), triangle_order=False)
 
 
-def _tree(points: np.ndarray) -> cKDTree:
-    """A KD-tree built for a few queries: unbalanced, uncompacted nodes build ≈ 2× faster, same answers."""
-    return cKDTree(points, balanced_tree=False, compact_nodes=False)
+@functools.lru_cache(maxsize=32)
+def _cached_surface(packed: bytes, D: int, num_points: int, seed: int) -> np.ndarray:
+    """:func:`surface_points` (in triangle order, read-only) of the grid ``np.packbits`` packed into ``packed``:
+    a GT grid is met once per view, a retrieved training shape once per query."""
+    occupancy = np.unpackbits(np.frombuffer(packed, np.uint8), count=D ** 3).reshape(D, D, D).astype(bool)
+    if not occupancy.any():
+        points = np.zeros((0, 3))
+    else:
+        points = _sample_surface(occupancy, num_points, seed, triangle_order=True)
+    points.flags.writeable = False
+    return points
 
 
-def fscore_of_points(pred: np.ndarray, gt: np.ndarray, distance: float = FSCORE_DISTANCE,
-                     gt_tree: cKDTree | None = None) -> float:
+# ------------------------------------------------------------------------------------------- matching
+_MAX_CELLS = 128   # cells per axis of a reference's table at most (larger cells where the distance is tiny)
+
+
+class _Reference(NamedTuple):
+    """Points hashed into cubic cells of side ``cell`` ≥ ``distance`` (so a ball of radius ``distance`` around a
+    point of cell c meets only cells c − 1, c, c + 1 along each axis): cell ``(i, j, k)`` covers
+    ``origin + cell · ([i, i + 1) × [j, j + 1) × [k, k + 1))``, key ``(i·n + j)·n + k``; ``bounds[key]:bounds[key + 1]``
+    are its points' columns in ``xyz`` (sorted by key)."""
+
+    cell: float
+    origin: np.ndarray      # (3,)
+    n: int
+    bounds: np.ndarray      # (n³ + 1,) int32 (a few MB: n ≈ 1/distance + 5)
+    xyz: np.ndarray         # (3, M) float64, the points sorted by cell key
+
+
+def _reference(points: np.ndarray, distance: float) -> _Reference:
+    low, high = points.min(0), points.max(0)
+    cell = max(distance * (1 + 1e-6), float((high - low).max()) / (_MAX_CELLS - 6))
+    origin = low - 2 * cell                                                 # every point's cell index ≥ 1 ...
+    index = np.floor((points - origin) / cell).astype(np.int64)
+    n = int(index.max()) + 3                                                # ... and ≤ n − 3
+    key = (index[:, 0] * n + index[:, 1]) * n + index[:, 2]
+    order = np.argsort(key, kind="stable")
+    bounds = np.zeros(n ** 3 + 1, np.int32)
+    np.cumsum(np.bincount(key, minlength=n ** 3), out=bounds[1:])
+    return _Reference(cell, origin, n, bounds, np.ascontiguousarray(points[order].T))
+
+
+@functools.lru_cache(maxsize=8)   # a GT grid is met once per view, and views of a model come together
+def _cached_reference(packed: bytes, D: int, num_points: int, seed: int, distance: float) -> _Reference | None:
+    points = _cached_surface(packed, D, num_points, seed)
+    return _reference(points, distance) if len(points) else None
+
+
+def _matches(reference: _Reference, queries: np.ndarray, distance: float) -> tuple[int, int]:
+    """(queries within ``distance`` (≤) of some reference point, reference points within ``distance`` of some
+    query): what nearest-neighbour queries both ways count, from one pass over the candidate pairs.
+
+    A query in cell c reaches cells c − 1 .. c + 1 along each axis (cell ≥ distance, with a margin far above
+    rounding): 3 × 3 runs of three consecutive keys. Distances as ``cKDTree`` and the brute-force reference
+    compute them: ``sqrt(dx² + dy² + dz²)`` in float64, summed in that order."""
+    n = reference.n
+    low = np.floor((queries - reference.origin) / reference.cell).astype(np.int64) - 1
+    inside = np.flatnonzero(((low >= 0) & (low <= n - 3)).all(1))          # the others reach no reference point
+    low = low[inside]
+    k0 = (low[:, 0] * n + low[:, 1]) * n + low[:, 2]
+    keys = np.concatenate([k0 + (a * n + b) * n for a in range(3) for b in range(3)])
+    start = reference.bounds[keys].astype(np.int64)
+    count = reference.bounds[keys + 3] - start
+    query = np.repeat(np.tile(inside, 9), count)                            # candidate pairs (query, ref)
+    ref = np.repeat(start - np.cumsum(count) + count, count) + np.arange(query.size)
+    qx, qy, qz = np.ascontiguousarray(queries.T)
+    rx, ry, rz = reference.xyz
+    dx, dy, dz = qx[query] - rx[ref], qy[query] - ry[ref], qz[query] - rz[ref]
+    near = np.sqrt(dx * dx + dy * dy + dz * dz) <= distance
+    hit_query, hit_ref = np.zeros(len(queries), bool), np.zeros(reference.xyz.shape[1], bool)
+    hit_query[query[near]] = True
+    hit_ref[ref[near]] = True
+    return int(hit_query.sum()), int(hit_ref.sum())
+
+
+def _fscore(pred: np.ndarray, reference: _Reference | None, num_gt: int, distance: float) -> float:
+    if len(pred) == 0 or num_gt == 0:
+        return float(len(pred) == 0 and num_gt == 0)
+    matched_pred, matched_gt = _matches(reference, pred, distance)
+    precision, recall = matched_pred / len(pred), matched_gt / num_gt
+    return 0.0 if precision + recall == 0 else 2 * precision * recall / (precision + recall)
+
+
+def fscore_of_points(pred: np.ndarray, gt: np.ndarray, distance: float = FSCORE_DISTANCE) -> float:
     """F-score of two point sets (N, 3) and (M, 3) at ``distance`` (same unit as the points).
 
-    0 when exactly one set is empty, 1 when both are; ``gt_tree`` (a ``cKDTree`` of ``gt``) saves rebuilding it.
-    """
+    0 when exactly one set is empty, 1 when both are."""
     if len(pred) == 0 or len(gt) == 0:
         return float(len(pred) == 0 and len(gt) == 0)
-    gt_tree = _tree(gt) if gt_tree is None else gt_tree
-    d_pred, _ = gt_tree.query(pred, k=1, distance_upper_bound=distance * (1 + 1e-12))
-    d_gt, _ = _tree(pred).query(gt, k=1, distance_upper_bound=distance * (1 + 1e-12))
-    precision = float(np.mean(d_pred <= distance))
-    recall = float(np.mean(d_gt <= distance))
-    return 0.0 if precision + recall == 0 else 2 * precision * recall / (precision + recall)
+    return _fscore(np.asarray(pred, np.float64), _reference(np.asarray(gt, np.float64), distance), len(gt), distance)
 
 
 def fscore_per_sample(probs: Tensor, target: Tensor, thresholds: Tensor | Sequence[float] = DEFAULT_VOXEL_THRESHOLDS,
@@ -120,18 +239,21 @@ def fscore_per_sample(probs: Tensor, target: Tensor, thresholds: Tensor | Sequen
     if not distance > 0:
         raise ValueError(f"distance must be > 0 (a fraction of the grid's side), got {distance}")
     B, D = probs.shape[0], probs.shape[-1]
+    num_points, seed, distance = int(num_points), int(seed), float(distance)
     thr = torch.as_tensor(thresholds, dtype=probs.dtype).reshape(-1)
     probs = probs.detach().to("cpu").reshape(B, D, D, D)
-    gt = target.detach().to("cpu").reshape(B, D, D, D).to(probs.dtype) >= 0.5
+    gt = (target.detach().to("cpu").reshape(B, D, D, D).to(probs.dtype) >= 0.5).numpy()
     out = np.zeros((B, thr.numel()))
     for i in range(B):
-        gt_points = surface_points(gt[i].numpy(), num_points, seed)
-        gt_tree = _tree(gt_points) if len(gt_points) else None
+        packed_gt = np.packbits(gt[i]).tobytes()
+        num_gt = len(_cached_surface(packed_gt, D, num_points, seed))
+        reference = _cached_reference(packed_gt, D, num_points, seed, distance)
         previous, score = None, 0.0
         for j, t in enumerate(thr):
             occupied = (probs[i] >= t).numpy()
             if previous is None or not np.array_equal(occupied, previous):   # same occupancy → same score
-                score = fscore_of_points(surface_points(occupied, num_points, seed), gt_points, distance, gt_tree)
+                pred = _cached_surface(np.packbits(occupied).tobytes(), D, num_points, seed)
+                score = _fscore(pred, reference, num_gt, distance)
                 previous = occupied
             out[i, j] = score
     return torch.from_numpy(out)

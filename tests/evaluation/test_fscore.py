@@ -7,9 +7,11 @@ import math
 import numpy as np
 import pytest
 import torch
+from scipy.spatial import cKDTree
 from skimage.measure import marching_cubes, mesh_surface_area
 
 from psvh.evaluation import VoxelFScore, fscore_per_sample, surface_points
+from psvh.evaluation.fscore import fscore_of_points
 
 NAN = float("nan")
 KEYS = {"per_category", "count", "mean", "sample_mean", "thresholds"}
@@ -26,6 +28,47 @@ def naive_fscore(pred: np.ndarray, gt: np.ndarray, distance: float) -> float:
     precision = (dist.min(1) <= distance).mean()
     recall = (dist.min(0) <= distance).mean()
     return 0.0 if precision + recall == 0 else 2 * precision * recall / (precision + recall)
+
+
+def naive_surface_points(occupancy: np.ndarray, num_points: int, seed: int) -> np.ndarray:
+    """The sampler as first written: marching cubes of the whole padded grid, fresh draws for every surface."""
+    D = occupancy.shape[0]
+    verts, faces, _, _ = marching_cubes(np.pad(occupancy.astype(np.float32), 1), level=0.5)
+    tri = verts.astype(np.float64)[faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=-1)
+    u = np.random.default_rng(seed).random((3, num_points))
+    cumulative = np.cumsum(area)
+    pick = np.minimum(np.searchsorted(cumulative, u[0] * cumulative[-1], side="right"), len(area) - 1)
+    r1, r2 = np.sqrt(u[1]), u[2]
+    a, b, c = tri[pick, 0], tri[pick, 1], tri[pick, 2]
+    points = (1 - r1)[:, None] * a + (r1 * (1 - r2))[:, None] * b + (r1 * r2)[:, None] * c
+    return (points - 0.5) / D - 0.5
+
+
+def kdtree_fscore(pred: np.ndarray, gt: np.ndarray, distance: float) -> float:
+    """The first implementation's nearest-neighbour queries, both ways, without an upper bound."""
+    precision = (cKDTree(gt).query(pred, k=1)[0] <= distance).mean()
+    recall = (cKDTree(pred).query(gt, k=1)[0] <= distance).mean()
+    return 0.0 if precision + recall == 0 else 2 * precision * recall / (precision + recall)
+
+
+def smooth_shapes(n: int, seed: int, size: int = 32) -> tuple[torch.Tensor, torch.Tensor]:
+    """Unions of ellipsoids (GT) and noisy, blurred copies (probabilities), like a trained net's V on them."""
+    from scipy.ndimage import gaussian_filter
+
+    rng = np.random.default_rng(seed)
+    axis = (np.arange(size) + 0.5) / size - 0.5
+    x, y, z = np.meshgrid(axis, axis, axis, indexing="ij")
+    gts, probs = [], []
+    for _ in range(n):
+        occ = np.zeros((size,) * 3, bool)
+        for _ in range(3):
+            c, r = rng.uniform(-0.2, 0.2, 3), rng.uniform(0.08, 0.3, 3)
+            occ |= ((x - c[0]) / r[0]) ** 2 + ((y - c[1]) / r[1]) ** 2 + ((z - c[2]) / r[2]) ** 2 <= 1
+        gts.append(occ)
+        probs.append(np.clip(gaussian_filter(occ.astype(float), 1.2) + rng.normal(0, 0.08, occ.shape), 0, 1))
+    return (torch.tensor(np.array(probs), dtype=torch.float32)[:, None],
+            torch.tensor(np.array(gts), dtype=torch.float32)[:, None])
 
 
 def grids(n: int, size: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -57,6 +100,48 @@ def test_matches_bruteforce_reference_on_small_grids():
             expected[i, j] = naive_fscore(pred_points, gt_points, distance)
     np.testing.assert_allclose(got.numpy(), expected, rtol=0, atol=1e-12)
     assert ((expected > 0.05) & (expected < 0.95)).any()            # the cases are not all trivial
+
+
+def test_surface_points_equal_the_whole_grid_sampler():
+    """Meshing the occupied box only and drawing once per (num_points, seed) give the same points, same order."""
+    rng = np.random.default_rng(0)
+    cases = [rng.random((10, 10, 10)) > q for q in (0.2, 0.6, 0.95)]        # scattered, touching every border
+    cases += [np.ones((6, 6, 6), bool), np.zeros((8, 8, 8), bool)]
+    cases[-1][7, 0, 3] = True                                                # one voxel in a corner
+    for seed, occupancy in enumerate(cases):
+        for _ in range(2):                                                   # the second call reuses the draws
+            np.testing.assert_array_equal(surface_points(occupancy, 700, seed), naive_surface_points(occupancy, 700,
+                                                                                                     seed))
+
+
+def test_fast_fscore_equals_the_kdtree_definition_on_32_grids():
+    """fscore_per_sample (cell hashing, cached GT surfaces) = the first implementation's definition (whole-grid
+    sampler, full nearest-neighbour queries), bit for bit, at the default 8192 points and 1 %."""
+    probs, target = smooth_shapes(3, seed=5)
+    probs[2] = probs[1]                       # a repeated prediction and ground truth: served from the caches
+    target[2] = target[1]
+    thresholds = (0.2, 0.3, 0.4, 0.5)
+    got = fscore_per_sample(probs, target, thresholds)
+    expected = np.zeros((3, 4))
+    for i in range(3):
+        gt_points = naive_surface_points(target[i, 0].numpy() >= 0.5, 8192, 0)
+        for j, t in enumerate(thresholds):
+            expected[i, j] = kdtree_fscore(naive_surface_points(probs[i, 0].numpy() >= t, 8192, 0), gt_points, 0.01)
+    np.testing.assert_array_equal(got.numpy(), expected)
+    assert ((expected > 0.2) & (expected < 0.9)).any()
+
+
+@pytest.mark.parametrize("distance", [1e-4, 0.003, 0.05, 0.4, 2.0])
+def test_fscore_of_points_equals_brute_force_at_any_distance(distance):
+    """Clouds of different spreads and offsets; tiny distances (the cells then grow past 2 · distance, up to
+    the table's cap), distances above the clouds' size, points far outside the other cloud."""
+    rng = np.random.default_rng(int(distance * 1e4))
+    gt = rng.normal(0, 0.1, (400, 3))
+    pred = np.concatenate([gt[:150] + rng.normal(0, distance, (150, 3)), rng.normal(0.3, 0.2, (250, 3)),
+                           [[5.0, -3.0, 1.0]]])
+    assert fscore_of_points(pred, gt, distance) == naive_fscore(pred, gt, distance)
+    assert fscore_of_points(gt, gt, distance) == 1.0
+    assert fscore_of_points(pred[:0], gt, distance) == 0.0 and fscore_of_points(pred[:0], gt[:0], distance) == 1.0
 
 
 def test_surface_points_frame_is_the_unit_grid():
