@@ -6,14 +6,16 @@ an image and its parameters; :class:`ImageAugment` draws the parameters from the
 (:meth:`psvh.data.dataset.R2N2Views._rng`: a function of ``(seed, epoch, item, torch.initial_seed())``), so an
 augmented item is the same for the same seed and epoch, in the main process or in any loader worker.
 
-Images: float32 (H, W, 3) RGB in [0, 1]; every op returns a new float32 array of the same shape, clipped to
-[0, 1]. Grey is the Rec. 601 luma ``0.299 R + 0.587 G + 0.114 B`` (torchvision's ``rgb_to_grayscale``).
+Images: float32 (3, H, W) RGB in [0, 1], channels first as in a dataset item (contiguous channel planes: the
+3×3 colour maps are one matrix product and nothing broadcasts over an innermost axis of 3, which numpy does
+several times slower); every op returns a new float32 array of the same shape, clipped to [0, 1]. Grey is the
+Rec. 601 luma ``0.299 R + 0.587 G + 0.114 B`` (torchvision's ``rgb_to_grayscale``).
 
 Order within one image, fixed: brightness → contrast → saturation → hue (one affine map,
 :func:`jitter_colour`) → gamma → blur → noise → JPEG (the scene's light and colour, then the lens, then the
 sensor, then the encoder). Only enabled ops draw numbers, so turning one op on leaves the draws of the crop and
-background before it unchanged; an all-off
-:class:`ImageAugment` is the identity and the data module does not even call it (:attr:`ImageAugment.enabled`).
+background before it unchanged; an all-off :class:`ImageAugment` is the identity and the data module does not
+even call it (:attr:`ImageAugment.enabled`).
 
 The data config's ``augment`` group (``conf/data/augment/``: ``none``, the default, and ``sim_to_real``) builds
 it with ``_target_``. Stage keys leave an all-off ``augment`` out (:func:`augment_enabled`), so checkpoints
@@ -40,17 +42,22 @@ NORMAL_LEVELS /= NORMAL_LEVELS.std()
 
 
 def _check_image(image: np.ndarray) -> None:
-    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.float32:
-        raise ValueError(f"expected a float32 (H, W, 3) RGB image, got {image.dtype} {tuple(image.shape)}")
+    if image.ndim != 3 or image.shape[0] != 3 or image.dtype != np.float32:
+        raise ValueError(f"expected a float32 (3, H, W) RGB image, got {image.dtype} {tuple(image.shape)}")
 
 
 def _clip(image: np.ndarray) -> np.ndarray:
     return np.clip(image, 0.0, 1.0, out=image)
 
 
+def _colour_map(image: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    """``matrix @ rgb`` at every pixel of a (3, H, W) image (``matrix``: (k, 3)) → (k, H, W)."""
+    return (matrix @ image.reshape(3, -1)).reshape(len(matrix), *image.shape[1:])
+
+
 def grey(image: np.ndarray) -> np.ndarray:
-    """Rec. 601 luma of an (H, W, 3) image: (H, W, 1) float32."""
-    return (image @ LUMA)[..., None]
+    """Rec. 601 luma of a (3, H, W) image: (1, H, W) float32."""
+    return _colour_map(image, LUMA[None])
 
 
 def adjust_brightness(image: np.ndarray, factor: float) -> np.ndarray:
@@ -81,7 +88,7 @@ def hue_matrix(turns: float) -> np.ndarray:
 
 def rotate_hue(image: np.ndarray, turns: float) -> np.ndarray:
     """Rotate every pixel's colour by ``turns`` about the grey axis (:func:`hue_matrix`), clipped."""
-    return _clip(image @ hue_matrix(turns).T)
+    return _clip(_colour_map(image, hue_matrix(turns)))
 
 
 def jitter_colour(image: np.ndarray, brightness: float = 1.0, contrast: float = 1.0, saturation: float = 1.0,
@@ -94,7 +101,7 @@ def jitter_colour(image: np.ndarray, brightness: float = 1.0, contrast: float = 
     S = s * np.eye(3, dtype=np.float32) + (np.float32(1.0) - s) * np.outer(np.ones(3, np.float32), LUMA)
     M = np.float32(contrast * brightness) * (hue_matrix(turns) @ S)
     offset = np.float32((1.0 - contrast) * brightness) * np.float32(grey(image).mean()) if contrast != 1 else 0
-    return _clip(image @ M.T + offset)
+    return _clip(_colour_map(image, M) + offset)
 
 
 def adjust_gamma(image: np.ndarray, gamma: float) -> np.ndarray:
@@ -108,7 +115,7 @@ def gaussian_blur(image: np.ndarray, sigma: float) -> np.ndarray:
     """A Gaussian blur of ``sigma`` pixels over the two image axes (not across channels): scipy's separable
     normalised kernel of radius ``round(BLUR_TRUNCATE · sigma)``, mirrored at the border (``reflect``), so a
     constant image is unchanged."""
-    return _clip(gaussian_filter(image, sigma=(sigma, sigma, 0.0), mode="reflect", truncate=BLUR_TRUNCATE))
+    return _clip(gaussian_filter(image, sigma=(0.0, sigma, sigma), mode="reflect", truncate=BLUR_TRUNCATE))
 
 
 def add_noise(image: np.ndarray, std: float, rng: np.random.Generator) -> np.ndarray:
@@ -123,12 +130,13 @@ def add_noise(image: np.ndarray, std: float, rng: np.random.Generator) -> np.nda
 def jpeg_roundtrip(image: np.ndarray, quality: int) -> np.ndarray:
     """The image encoded as a JPEG of ``quality`` (1–95, Pillow's scale; its default 4:2:0 chroma subsampling)
     in memory and decoded again: blocking, ringing and chroma bleeding, as in photos from the web."""
-    pixels = Image.fromarray(np.round(image * 255.0).astype(np.uint8))
+    pixels = Image.fromarray(np.round(image * 255.0).astype(np.uint8).transpose(1, 2, 0))
     buffer = io.BytesIO()
     pixels.save(buffer, format="JPEG", quality=int(quality))
     buffer.seek(0)
     with Image.open(buffer) as decoded:
-        return np.asarray(decoded.convert("RGB"), dtype=np.float32) / np.float32(255.0)
+        rgb = np.asarray(decoded.convert("RGB")).transpose(2, 0, 1)
+    return rgb.astype(np.float32) / np.float32(255.0)
 
 
 def _range(name: str, value, low: float, high: float) -> tuple[float, float]:
@@ -199,7 +207,7 @@ class ImageAugment:
         return float(rng.uniform(max(0.0, 1.0 - spread), 1.0 + spread))
 
     def __call__(self, image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """The augmented copy of ``image`` (float32 (H, W, 3) in [0, 1]), its parameters drawn from ``rng`` in
+        """The augmented copy of ``image`` (float32 (3, H, W) in [0, 1]), its parameters drawn from ``rng`` in
         the module docstring's order (only enabled ops draw)."""
         _check_image(image)
         out = image.copy()

@@ -226,13 +226,14 @@ class R2N2Views(Dataset):
         else:
             background = np.float32(1.0)
         image = rgba[..., :3].astype(np.float32) / 255.0 * alpha + background * (1.0 - alpha)
+        image = np.ascontiguousarray(image.transpose(2, 0, 1))
         if self.augment is not None and self.augment.image_ops_enabled:
             image = self.augment(image, rng)  # the composited RGB only: silhouette, voxels, pose untouched
         pose = self.pose[m, v].clone()
         pose[3] -= dx  # the crop window moved right by dx ⇒ the object centre moves left in the crop
         pose[4] -= dy
         return {
-            "image": torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1))),
+            "image": torch.from_numpy(image),
             "silhouette": torch.from_numpy((rgba[..., 3] > ALPHA_THRESHOLD).astype(np.float32))[None],
             "voxels": torch.from_numpy(self.index.voxels[m].astype(np.float32))[None],
             "pose": pose,

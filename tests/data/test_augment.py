@@ -18,12 +18,13 @@ SIM_TO_REAL = dict(brightness=0.3, contrast=0.3, saturation=0.5, hue=0.05, gamma
 
 
 def _image(seed: int = 0, size: int = 32) -> np.ndarray:
-    return np.random.default_rng(seed).random((size, size, 3), dtype=np.float32)
+    """A random float32 (3, size, size) RGB image."""
+    return np.random.default_rng(seed).random((3, size, size), dtype=np.float32)
 
 
 def _luma64(image: np.ndarray) -> np.ndarray:
     x = image.astype(np.float64)
-    return 0.299 * x[..., 0] + 0.587 * x[..., 1] + 0.114 * x[..., 2]
+    return 0.299 * x[0] + 0.587 * x[1] + 0.114 * x[2]
 
 
 # ------------------------------------------------------------------ the ops, one by one
@@ -44,19 +45,19 @@ def test_contrast_blends_towards_the_mean_grey():
 
 def test_saturation_blends_each_pixel_towards_its_grey():
     image = _image(2)
-    luma = _luma64(image)[..., None]
-    np.testing.assert_allclose(adjust_saturation(image, 0.0), np.repeat(luma, 3, axis=2), atol=1e-6)
+    luma = _luma64(image)[None]
+    np.testing.assert_allclose(adjust_saturation(image, 0.0), np.repeat(luma, 3, axis=0), atol=1e-6)
     np.testing.assert_allclose(adjust_saturation(image, 1.5), np.clip(1.5 * image - 0.5 * luma, 0, 1), atol=1e-6)
 
 
 def test_hue_third_turn_cycles_red_green_blue_and_keeps_greys():
     image = _image(3)
     # 120° about the grey axis permutes the channels exactly: R' = B, G' = R, B' = G
-    np.testing.assert_allclose(rotate_hue(image, 1 / 3), np.roll(image, 1, axis=2), atol=1e-6)
-    red = np.zeros((1, 1, 3), np.float32)
-    red[..., 0] = 1
-    np.testing.assert_allclose(rotate_hue(red, 1 / 3)[0, 0], [0, 1, 0], atol=1e-6)
-    greys = np.repeat(np.linspace(0, 1, 7, dtype=np.float32)[:, None, None], 3, axis=2)
+    np.testing.assert_allclose(rotate_hue(image, 1 / 3), np.roll(image, 1, axis=0), atol=1e-6)
+    red = np.zeros((3, 1, 1), np.float32)
+    red[0] = 1
+    np.testing.assert_allclose(rotate_hue(red, 1 / 3)[:, 0, 0], [0, 1, 0], atol=1e-6)
+    greys = np.repeat(np.linspace(0, 1, 7, dtype=np.float32)[None, :, None], 3, axis=0)
     np.testing.assert_allclose(rotate_hue(greys, 0.123), greys, atol=1e-6)
     R = hue_matrix(0.07).astype(np.float64)
     np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-6)  # a rotation
@@ -71,46 +72,46 @@ def test_jitter_colour_is_the_four_ops_in_turn_where_nothing_clips():
     np.testing.assert_allclose(jitter_colour(image, b, c, s, h), expected, atol=2e-6)
     assert np.array_equal(jitter_colour(image), image)
     # and it clips once: white times 1.5 is white, black stays black
-    extremes = np.stack([np.ones((2, 2)), np.zeros((2, 2)), np.ones((2, 2))], -1).astype(np.float32)
-    assert jitter_colour(extremes, 1.5).max() == 1 and jitter_colour(extremes, 1.5)[..., 1].max() == 0
+    extremes = np.stack([np.ones((2, 2)), np.zeros((2, 2)), np.ones((2, 2))]).astype(np.float32)
+    assert jitter_colour(extremes, 1.5).max() == 1 and jitter_colour(extremes, 1.5)[1].max() == 0
 
 
 def test_gamma_on_known_values():
-    values = np.array([0.0, 0.25, 0.5, 1.0], np.float32).reshape(1, 4, 1).repeat(3, axis=2)
-    np.testing.assert_allclose(adjust_gamma(values, 0.5)[0, :, 0], [0.0, 0.5, math.sqrt(0.5), 1.0], atol=1e-6)
-    np.testing.assert_allclose(adjust_gamma(values, 2.0)[0, :, 0], [0.0, 0.0625, 0.25, 1.0], atol=1e-6)
+    values = np.array([0.0, 0.25, 0.5, 1.0], np.float32).reshape(1, 1, 4).repeat(3, axis=0)
+    np.testing.assert_allclose(adjust_gamma(values, 0.5)[:, 0], [[0.0, 0.5, math.sqrt(0.5), 1.0]] * 3, atol=1e-6)
+    np.testing.assert_allclose(adjust_gamma(values, 2.0)[:, 0], [[0.0, 0.0625, 0.25, 1.0]] * 3, atol=1e-6)
 
 
 def test_blur_keeps_a_constant_image_and_matches_the_kernel_on_an_impulse():
-    constant = np.full((20, 24, 3), 0.37, np.float32)
+    constant = np.full((3, 20, 24), 0.37, np.float32)
     np.testing.assert_allclose(gaussian_blur(constant, 1.3), constant, atol=1e-6)
-    impulse = np.zeros((21, 21, 3), np.float32)
-    impulse[10, 10, 0] = 1.0
+    impulse = np.zeros((3, 21, 21), np.float32)
+    impulse[0, 10, 10] = 1.0
     sigma, radius = 1.0, 3  # radius round(3 sigma)
     w = np.array([math.exp(-i * i / (2 * sigma * sigma)) for i in range(-radius, radius + 1)])
     w /= w.sum()
     expected = np.zeros((21, 21))
     expected[10 - radius:11 + radius, 10 - radius:11 + radius] = np.outer(w, w)
     blurred = gaussian_blur(impulse, sigma)
-    np.testing.assert_allclose(blurred[..., 0], expected, atol=1e-6)
-    assert not blurred[..., 1:].any()  # channels are not mixed
+    np.testing.assert_allclose(blurred[0], expected, atol=1e-6)
+    assert not blurred[1:].any()  # channels are not mixed
 
 
 def test_noise_std_measured_over_a_large_image():
-    image = np.full((512, 512, 3), 0.5, np.float32)
+    image = np.full((3, 512, 512), 0.5, np.float32)
     noisy = add_noise(image, 0.05, np.random.default_rng(0))
     residual = noisy.astype(np.float64) - 0.5
     assert abs(residual.std() - 0.05) < 0.05 * 0.01 and abs(residual.mean()) < 1e-3
     within = [np.mean(np.abs(residual) < k * 0.05) for k in (1, 2, 3)]  # Gaussian: 68.27 %, 95.45 %, 99.73 %
     np.testing.assert_allclose(within, [0.6827, 0.9545, 0.9973], atol=3e-3)
-    assert not np.array_equal(residual[..., 0], residual[..., 1])  # independent per channel
+    assert abs(np.corrcoef(residual[0].ravel(), residual[1].ravel())[0, 1]) < 0.01  # independent per channel
     assert np.array_equal(noisy, add_noise(image, 0.05, np.random.default_rng(0)))
 
 
 def test_jpeg_changes_pixels_but_keeps_the_mean():
     y, x = np.mgrid[0:64, 0:64] / 64.0
-    image = np.stack([0.5 + 0.4 * np.sin(9 * x), 0.5 + 0.4 * np.cos(7 * y), (x + y) / 2], -1).astype(np.float32)
-    image[20:40, 20:40] = [0.9, 0.1, 0.1]  # sharp edges: ringing
+    image = np.stack([0.5 + 0.4 * np.sin(9 * x), 0.5 + 0.4 * np.cos(7 * y), (x + y) / 2]).astype(np.float32)
+    image[:, 20:40, 20:40] = np.array([0.9, 0.1, 0.1], np.float32)[:, None, None]  # sharp edges: ringing
     low, high = jpeg_roundtrip(image, 10), jpeg_roundtrip(image, 90)
     assert low.shape == image.shape and low.dtype == np.float32
     assert not np.allclose(low, image, atol=1 / 255)
@@ -154,8 +155,8 @@ def test_same_seed_same_image_other_seed_other_image():
 def test_bad_fields_name_the_setting(field, value, match):
     with pytest.raises(ValueError, match=f"data.augment.{match}"):
         ImageAugment(**{field: value})
-    with pytest.raises(ValueError, match="expected a float32 \\(H, W, 3\\) RGB image, got float64"):
-        ImageAugment(noise_std=0.1)(np.zeros((4, 4, 3)), np.random.default_rng(0))
+    with pytest.raises(ValueError, match="expected a float32 \\(3, H, W\\) RGB image, got float64"):
+        ImageAugment(noise_std=0.1)(np.zeros((3, 4, 4)), np.random.default_rng(0))
 
 
 # ------------------------------------------------------------------ in the data module
