@@ -22,6 +22,11 @@ test_data: {}
 # Also report each IoU at the threshold chosen on the val split (metrics.json: val_chosen; the paper's fixed 0.4
 # stays the main column). Costs one evaluation of the val split per checkpoint, cached beside it.
 choose_thresholds_on_val: true
+# F-score@1 % beside every IoU of the evaluations (psvh/evaluation/fscore.py: 8192 points on the marching-cubes
+# surfaces, distance 1 % of the grid's side; each threshold also chosen on val): metrics.json's fscore_* blocks,
+# baselines included. CPU-bound: about 24 ms per grid at the 4 thresholds, 47 ms per test image (V and V+), on a
+# 2-core AMD EPYC; false leaves the blocks out. Never in training or validation, never in stage keys.
+fscore: true
 # Also score Table 1's baselines on the same test images (category prior, image retrieval in stage 1's V-Net
 # features, nearest-shape oracle, visual hull from predicted / GT S and pose): metrics.json's baselines block.
 # make ablations runs them once, in conf/sweep/eval/baselines.yaml.

@@ -66,7 +66,7 @@ def build_module(cfg: DictConfig, stage: str, categories: list[str], refine: boo
     if not is_trained(cfg, stage):
         from psvh.stages import ReconstructionModule
 
-        return ReconstructionModule(**common, refine=refine)
+        return ReconstructionModule(**common, refine=refine, fscore=fscore_enabled(cfg))
     common.update(stage_name=stage, trains=list(stage_definitions(cfg)[stage].trains))
     # partial: the model and the stored config are passed as they are (instantiate would recurse into them)
     return instantiate(cfg.training[stage].module, _partial_=True)(**common)
@@ -160,14 +160,32 @@ def evaluate(cfg: DictConfig, stage: str, checkpoint: Path, datamodule, quiet: b
     return dict(module.results, per_sample=module.per_sample)
 
 
+def fscore_enabled(cfg: DictConfig) -> bool:
+    """``cfg.fscore`` (conf/config.yaml; default on): F-score@1 % beside every IoU in the evaluations."""
+    return bool(cfg.get("fscore", True))
+
+
+def _fscore_key() -> dict:
+    """What the F-score blocks of a cached evaluation depend on, for the cache keys."""
+    from psvh.evaluation.fscore import FSCORE_DISTANCE, FSCORE_NUM_POINTS, FSCORE_SEED
+
+    return {"num_points": FSCORE_NUM_POINTS, "distance": FSCORE_DISTANCE, "seed": FSCORE_SEED}
+
+
 def coarse_reference(cfg: DictConfig, checkpoint: Path, datamodule) -> dict:
-    """Stage-1 V on the test split ("Before refine"), cached beside the coarse checkpoint per protocol."""
+    """Stage-1 V on the test split ("Before refine"), cached beside the coarse checkpoint per protocol:
+    ``{"iou", "pose", "silhouette_iou"}`` and, when measured, ``"fscore"`` (blocks as the test's)."""
     protocol = datamodule.protocol()
-    cache = checkpoint.parent / f"test-{digest({'protocol': protocol, 'layout': RESULTS_LAYOUT})}.json"
+    key = {"protocol": protocol, "layout": RESULTS_LAYOUT}
+    if fscore_enabled(cfg):  # (without F-score, the key and file name are those of before it existed)
+        key["fscore"] = _fscore_key()
+    cache = checkpoint.parent / f"test-{digest(key)}.json"
     if cache.is_file():
         return json.loads(cache.read_text())
     results = evaluate(cfg, "coarse", checkpoint, datamodule, quiet=True)
     summary = {"iou": results["iou_before"], "pose": results["pose"], "silhouette_iou": results["silhouette_iou"]}
+    if "fscore_before" in results:
+        summary["fscore"] = results["fscore_before"]
     atomic_write_text(cache, json.dumps(summary, indent=2))
     return summary
 
@@ -255,7 +273,8 @@ def run_pipeline(cfg: DictConfig) -> dict:
             metrics["val_chosen"] = thresholds_chosen_on_val(cfg, last_stage, checkpoints, metrics, val)
         if cfg.baselines:  # Table 1's baseline rows on the same test images (psvh.evaluation.baselines)
             metrics["baselines"] = baseline_metrics(test_datamodule, val, load_model(checkpoints["coarse"]).model,
-                                                    load_model(checkpoints[last_stage]).model)
+                                                    load_model(checkpoints[last_stage]).model,
+                                                    fscore=fscore_enabled(cfg))
     # metrics.json holds only what the model measured (identical across identical runs); timing goes beside it
     atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, indent=2))
     atomic_write_text(out_dir / "timing.json", json.dumps({"wall_time_s": round(time.perf_counter() - started, 1)}))
@@ -264,24 +283,30 @@ def run_pipeline(cfg: DictConfig) -> dict:
 
 
 def thresholds_chosen_on_val(cfg: DictConfig, stage: str, checkpoints: dict, metrics: dict, val) -> dict:
-    """Each IoU's threshold chosen on the ``val`` data module's val split (:mod:`psvh.evaluation.thresholds`), with
-    the test block at it: ``{"iou_after": {"threshold", "val_mean", "test"}, "iou_before": ...}`` (V⁺, stage-1 V)."""
-    chosen = {}
+    """Each IoU's and F-score's threshold chosen on the ``val`` data module's val split
+    (:mod:`psvh.evaluation.thresholds`; each metric by its own val mean), with the test block at it:
+    ``{"iou_after": {"threshold", "val_mean", "test"}, "iou_before": ..., "fscore_after": ..., "fscore_before": ...}``
+    (V⁺, stage-1 V; F-score where measured)."""
+    sources = {}  # name → (val blocks, test blocks)
     if "iou_after" in metrics["test"]:
-        chosen["iou_after"] = val_chosen(cached_evaluation(cfg, stage, checkpoints[stage], val)["iou_after"],
-                                         metrics["test"]["iou_after"])
+        val_after = cached_evaluation(cfg, stage, checkpoints[stage], val)
+        sources |= {name: (val_after.get(name), metrics["test"].get(name)) for name in ("iou_after", "fscore_after")}
     if "before_refine" in metrics:
-        chosen["iou_before"] = val_chosen(coarse_reference(cfg, checkpoints["coarse"], val)["iou"],
-                                          metrics["before_refine"]["iou"])
-    return chosen
+        val_before = coarse_reference(cfg, checkpoints["coarse"], val)
+        sources |= {name: (val_before.get(block), metrics["before_refine"].get(block))
+                    for name, block in (("iou_before", "iou"), ("fscore_before", "fscore"))}
+    return {name: val_chosen(val_blocks, test_blocks) for name, (val_blocks, test_blocks) in sources.items()
+            if val_blocks is not None and test_blocks is not None}
 
 
 def cached_evaluation(cfg: DictConfig, stage: str, checkpoint: Path, datamodule, out_dir: Path | None = None) -> dict:
     """Test metrics of a checkpoint, cached beside it per (protocol, test hull): a rerun sweep skips
     finished jobs. Writes per_sample.csv into ``out_dir`` (None: nowhere)."""
-    key = digest({"protocol": datamodule.protocol(), "test_hull": cfg.ablation.test_hull, "stage": stage,
-                   "layout": RESULTS_LAYOUT,
-                   "hull": OmegaConf.to_container(cfg.hull, resolve=True)})
+    parts = {"protocol": datamodule.protocol(), "test_hull": cfg.ablation.test_hull, "stage": stage,
+             "layout": RESULTS_LAYOUT, "hull": OmegaConf.to_container(cfg.hull, resolve=True)}
+    if fscore_enabled(cfg):  # (without F-score, the key is the one of before it existed)
+        parts["fscore"] = _fscore_key()
+    key = digest(parts)
     cache, rows = checkpoint.parent / f"eval-{key}.json", checkpoint.parent / f"eval-{key}.csv"
     if cache.is_file() and rows.is_file() and cache.stat().st_mtime >= checkpoint.stat().st_mtime:
         log.info("evaluation of %s reused from %s", checkpoint, cache)

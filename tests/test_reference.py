@@ -75,8 +75,12 @@ def _flatten(obj, prefix: str = "") -> dict:
     return {prefix: obj}
 
 
-def assert_close(actual, expected, rtol: float, atol: float, what: str) -> None:
+def assert_close(actual, expected, rtol: float, atol: float, what: str, new_entries_ok: bool = False) -> None:
+    """``new_entries_ok``: entries of ``actual`` the reference does not have (metrics added since it was recorded)
+    are left out; every recorded entry must still be there."""
     a, e = _flatten(actual), _flatten(expected)
+    if new_entries_ok:
+        a = {k: v for k, v in a.items() if k in e}
     assert a.keys() == e.keys(), f"{what}: entries differ: {sorted(a.keys() ^ e.keys())[:10]}"
     bad = [(k, a[k], e[k]) for k in e if isinstance(e[k], float) and a[k] is not None and
            abs(a[k] - e[k]) > atol + rtol * abs(e[k])]
@@ -143,4 +147,5 @@ def test_smoke_metrics_match_reference(tmp_path):
     assert measured["split_sha256_12"] == expected["split_sha256_12"], "the smoke dataset's split changed"
     assert measured["fingerprint"] == expected["fingerprint"]
     assert_close({k: measured[k] for k in ("test", "before_refine")},
-                 {k: expected[k] for k in ("test", "before_refine")}, rtol=0.0, atol=1e-5, what="smoke metrics")
+                 {k: expected[k] for k in ("test", "before_refine")}, rtol=0.0, atol=1e-5, what="smoke metrics",
+                 new_entries_ok=True)  # e.g. the F-score blocks: the recorded IoU, pose and silhouette stay exact

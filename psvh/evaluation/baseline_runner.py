@@ -20,8 +20,9 @@ from torch import Tensor, nn
 from torch.utils.data import DataLoader
 
 from psvh.data.dataset import R2N2Views
-from psvh.evaluation.baselines import (Features, SilhouetteAndPose, category_prior, hull_predictions, iou_blocks,
-                                       nearest_features, nearest_shapes, prior_predictions)
+from psvh.evaluation.baselines import (Features, SilhouetteAndPose, category_prior, fscore_blocks, hull_predictions,
+                                       iou_blocks, nearest_features, nearest_shapes, prior_predictions)
+from psvh.evaluation.fscore import VoxelFScore
 from psvh.evaluation.metrics import DEFAULT_VOXEL_THRESHOLDS, VoxelIoU
 from psvh.hull import VisualHull
 
@@ -33,11 +34,13 @@ BASELINES = ("category_prior", "nearest_shape_oracle", "image_retrieval", "hull_
 class BaselineResults(NamedTuple):
     """``iou``: baseline name → IoU blocks (:func:`psvh.evaluation.baselines.iou_blocks`); ``seconds``: baseline
     name → wall-clock seconds it took (data decoding included); ``retrieved``: (Q,) long, the training model
-    retrieved for each test image (empty without retrieval)."""
+    retrieved for each test image (empty without retrieval); ``fscore``: baseline name → F-score@1 % blocks
+    (:func:`psvh.evaluation.baselines.fscore_blocks`; empty when not measured)."""
 
     iou: dict[str, dict]
     seconds: dict[str, float]
     retrieved: Tensor
+    fscore: dict[str, dict]
 
 
 def split_shapes(dataset: R2N2Views) -> tuple[Tensor, Tensor]:
@@ -77,7 +80,7 @@ def run_baselines(datamodule, features: Features | None = None,
                   silhouette_and_pose: SilhouetteAndPose | None = None, hull: nn.Module | None = None,
                   thresholds: Sequence[float] = DEFAULT_VOXEL_THRESHOLDS, metric: str = "cosine",
                   batch_size: int = 64, baselines: Sequence[str] = BASELINES,
-                  database: tuple[Tensor, Tensor] | None = None) -> BaselineResults:
+                  database: tuple[Tensor, Tensor] | None = None, fscore: bool = True) -> BaselineResults:
     """Score the baselines on ``datamodule``'s test split, with its train split as the training set.
 
     datamodule: an :class:`~psvh.data.datamodule.R2N2DataModule` (``setup`` is called when it has no datasets).
@@ -88,6 +91,7 @@ def run_baselines(datamodule, features: Features | None = None,
     metric: retrieval metric, ``cosine`` or ``l2``. baselines: which of :data:`BASELINES` to run.
     database: :func:`retrieval_database` of this train split with these ``features``, when the caller has it
         already (None: computed here).
+    fscore: also score F-score@1 % (the same predictions, thresholds and means).
     """
     unknown = [b for b in baselines if b not in BASELINES]
     if unknown:
@@ -102,17 +106,22 @@ def run_baselines(datamodule, features: Features | None = None,
     wanted = [b for b in baselines if not (b == "image_retrieval" and features is None)
               and not (b == "hull_predicted" and silhouette_and_pose is None)]
     iou: dict[str, dict] = {}
+    fscores: dict[str, dict] = {}
     seconds: dict[str, float] = {}
     retrieved = torch.zeros(0, dtype=torch.long)
 
-    def timed(name: str, fn: Callable[[], dict]) -> None:
+    def timed(name: str, fn: Callable[[], tuple[dict, dict | None]]) -> None:
         start = time.perf_counter()
-        iou[name] = fn()
+        iou[name], f = fn()
+        if f is not None:
+            fscores[name] = f
         seconds[name] = time.perf_counter() - start
-        log.info("baseline %s: IoU@0.4 mean %s in %.1f s", name, iou[name].get("0.4", {}).get("mean"), seconds[name])
+        log.info("baseline %s: IoU@0.4 mean %s, F-score@0.4 mean %s in %.1f s", name,
+                 iou[name].get("0.4", {}).get("mean"), (f or {}).get("0.4", {}).get("mean"), seconds[name])
 
-    def score(probs: Tensor, target: Tensor, category: Tensor) -> dict:
-        return iou_blocks(probs, target, category, names, thresholds)
+    def score(probs: Tensor, target: Tensor, category: Tensor) -> tuple[dict, dict | None]:
+        return (iou_blocks(probs, target, category, names, thresholds),
+                fscore_blocks(probs, target, category, names, thresholds) if fscore else None)
 
     if "category_prior" in wanted:
         timed("category_prior", lambda: score(
@@ -122,7 +131,7 @@ def run_baselines(datamodule, features: Features | None = None,
         timed("nearest_shape_oracle", lambda: score(
             train_voxels[nearest_shapes(test_voxels, train_voxels)[0]], test_voxels, test_category))
     if "image_retrieval" in wanted:
-        def retrieval() -> dict:
+        def retrieval() -> tuple[dict, dict | None]:
             nonlocal retrieved
             database_features, database_model = database or retrieval_database(features, train, batch_size)
             query, query_model = dataset_features(features, test, batch_size)
@@ -134,28 +143,39 @@ def run_baselines(datamodule, features: Features | None = None,
     for name, source in (("hull_gt", "gt"), ("hull_predicted", "predicted")):
         if name in wanted:
             timed(name, lambda source=source: _score_hulls(test, hull, source, silhouette_and_pose, names,
-                                                         thresholds, batch_size))
-    return BaselineResults(iou, seconds, retrieved)
+                                                         thresholds, batch_size, fscore))
+    return BaselineResults(iou, seconds, retrieved, fscores)
 
 
 def _score_hulls(test: R2N2Views, hull: nn.Module, source: str, silhouette_and_pose: SilhouetteAndPose | None,
-                 names: list[str], thresholds: Sequence[float], batch_size: int) -> dict:
-    """IoU blocks of H over the test images, from GT (``source="gt"``) or predicted silhouettes and poses."""
+                 names: list[str], thresholds: Sequence[float], batch_size: int,
+                 fscore: bool) -> tuple[dict, dict | None]:
+    """IoU (and F-score) blocks of H over the test images, from GT (``source="gt"``) or predicted silhouettes and
+    poses."""
     metric = VoxelIoU(len(names), thresholds)
+    f_metric = VoxelFScore(len(names), thresholds) if fscore else None
     for batch in _batches(test, batch_size):
         if source == "gt":
             silhouette, pose = batch["silhouette"], batch["pose"]
         else:
             silhouette, pose = silhouette_and_pose(batch["image"], batch["category"])
-        metric.update(hull_predictions(silhouette, pose, batch["K"], hull), batch["voxels"][:, 0], batch["category"])
-    return iou_blocks(torch.zeros(0), torch.zeros(0), torch.zeros(0, dtype=torch.long), names, metric=metric)
+        hulls = hull_predictions(silhouette, pose, batch["K"], hull)
+        metric.update(hulls, batch["voxels"][:, 0], batch["category"])
+        if f_metric is not None:
+            f_metric.update(hulls, batch["voxels"][:, 0], batch["category"])
+    empty = torch.zeros(0), torch.zeros(0), torch.zeros(0, dtype=torch.long)
+    return (iou_blocks(*empty, names, metric=metric),
+            fscore_blocks(*empty, names, metric=f_metric) if f_metric is not None else None)
 
 
-def baseline_metrics(test_datamodule, val_datamodule, coarse_model: nn.Module, model: nn.Module) -> dict:
-    """metrics.json's ``baselines`` block: ``{name: {"iou": blocks, "val_chosen": {...}}}`` for every baseline,
-    retrieval in the feature space of ``coarse_model``'s V-Net (stage 1, as Table 1's Before row), the predicted
-    hull from ``model``'s S-Net and P-Net through its own PSVH layer. ``val_chosen`` (the threshold chosen on
-    ``val_datamodule``'s val split, :mod:`psvh.evaluation.thresholds`) is left out without a val split."""
+def baseline_metrics(test_datamodule, val_datamodule, coarse_model: nn.Module, model: nn.Module,
+                     fscore: bool = True) -> dict:
+    """metrics.json's ``baselines`` block: ``{name: {"iou": blocks, "val_chosen": {...}, "fscore": blocks,
+    "fscore_val_chosen": {...}}}`` for every baseline, retrieval in the feature space of ``coarse_model``'s V-Net
+    (stage 1, as Table 1's Before row), the predicted hull from ``model``'s S-Net and P-Net through its own PSVH
+    layer. ``val_chosen`` (the IoU's threshold chosen on ``val_datamodule``'s val split,
+    :mod:`psvh.evaluation.thresholds`) and ``fscore_val_chosen`` (the F-score's, by its own val mean) are left out
+    without a val split; the F-score entries without ``fscore``."""
     from psvh.evaluation.baselines import predicted_silhouette_and_pose, vnet_features
     from psvh.evaluation.thresholds import val_chosen
 
@@ -165,13 +185,17 @@ def baseline_metrics(test_datamodule, val_datamodule, coarse_model: nn.Module, m
         test_datamodule.setup("test")
     train = test_datamodule.datasets["train"]
     database = retrieval_database(kwargs["features"], train)  # once: val shares it where its train split is this one
-    test = run_baselines(test_datamodule, database=database, **kwargs)
+    test = run_baselines(test_datamodule, database=database, fscore=fscore, **kwargs)
     val = None
     if val_datamodule is not None:
         shared = val_datamodule.datasets and val_datamodule.datasets.get("train") is train
-        val = run_baselines(val_datamodule, database=database if shared else None, **kwargs)
+        val = run_baselines(val_datamodule, database=database if shared else None, fscore=fscore, **kwargs)
     out = {name: {"iou": blocks} for name, blocks in test.iou.items()}
-    if val is not None:
-        for name, entry in out.items():
+    for name, entry in out.items():
+        if val is not None:
             entry["val_chosen"] = val_chosen(val.iou[name], entry["iou"])
+        if name in test.fscore:
+            entry["fscore"] = test.fscore[name]
+            if val is not None:
+                entry["fscore_val_chosen"] = val_chosen(val.fscore[name], entry["fscore"])
     return out

@@ -1,8 +1,8 @@
 """Baselines that tell reconstruction from recognition (issue #13 item 4; Tatarchenko et al., CVPR 2019).
 
 Every baseline predicts occupancy probabilities for the test images the model is scored on, and is scored by
-the same metric, :class:`psvh.evaluation.VoxelIoU` (``p ≥ t`` at each threshold, per category, the mean of the
-per-category means and the per-sample mean):
+the same metrics, :class:`psvh.evaluation.VoxelIoU` and :class:`psvh.evaluation.VoxelFScore` (``p ≥ t`` at each
+threshold, per category, the mean of the per-category means and the per-sample mean):
 
 * **category prior**: the voxel-wise mean training shape of the GT category (:func:`category_prior`), a
   probability grid thresholded like a prediction. Reads the GT category.
@@ -27,6 +27,7 @@ from collections.abc import Callable, Sequence
 import torch
 from torch import Tensor, nn
 
+from psvh.evaluation.fscore import VoxelFScore
 from psvh.evaluation.metrics import DEFAULT_VOXEL_THRESHOLDS, VoxelIoU
 
 Features = Callable[[Tensor], Tensor]  # images (B, 3, 128, 128) in [0, 1] → features (B, F)
@@ -194,6 +195,20 @@ def iou_blocks(probs: Tensor, target: Tensor, category: Tensor, categories: Sequ
     4 decimals as :meth:`psvh.evaluation.evaluator.Evaluator.results` writes them (None where nothing counted).
     """
     metric = metric if metric is not None else VoxelIoU(len(categories), thresholds)
+    return _blocks(metric, probs, target, category, categories, chunk)
+
+
+def fscore_blocks(probs: Tensor, target: Tensor, category: Tensor, categories: Sequence[str],
+                  thresholds: Sequence[float] = DEFAULT_VOXEL_THRESHOLDS, metric: VoxelFScore | None = None,
+                  chunk: int = 256) -> dict:
+    """:func:`iou_blocks` with :class:`~psvh.evaluation.fscore.VoxelFScore` (F-score@1 %): the layout of
+    ``metrics.json``'s F-score blocks."""
+    metric = metric if metric is not None else VoxelFScore(len(categories), thresholds)
+    return _blocks(metric, probs, target, category, categories, chunk)
+
+
+def _blocks(metric: VoxelIoU | VoxelFScore, probs: Tensor, target: Tensor, category: Tensor,
+            categories: Sequence[str], chunk: int) -> dict:
     for i in range(0, probs.shape[0], chunk):
         metric.update(probs[i:i + chunk].float(), target[i:i + chunk].float(), category[i:i + chunk].long())
     r = metric.compute()

@@ -14,6 +14,7 @@ from collections.abc import Callable, Mapping, Sequence
 import torch
 from torch import Tensor, nn
 
+from psvh.evaluation.fscore import VoxelFScore
 from psvh.evaluation.metrics import (DEFAULT_VOXEL_THRESHOLDS, R2N2_VOXEL_THRESHOLD, PoseError, SilhouetteIoU,
                                      VoxelIoU, per_sample_iou, per_sample_voxel_iou, pose_errors)
 
@@ -34,18 +35,23 @@ def probabilities(out: Mapping[str, Tensor]) -> dict[str, Tensor]:
 
 
 class Evaluator(nn.Module):
-    """IoU of V and V⁺ at each threshold, silhouette IoU and pose error, per category and both means.
+    """IoU and F-score@1 % of V and V⁺ at each threshold, silhouette IoU and pose error, per category and both
+    means.
 
     Args:
         categories: category names, in the order of the data's category ids.
-        thresholds: voxel IoU thresholds reported (0.4 is the paper's, :data:`R2N2_VOXEL_THRESHOLD`).
+        thresholds: voxel IoU (and F-score) thresholds reported (0.4 is the paper's, :data:`R2N2_VOXEL_THRESHOLD`).
+        fscore: also measure F-score@1 % (:mod:`psvh.evaluation.fscore`) at those thresholds, where
+            :meth:`update` is asked to (the test epoch; validation skips it: it runs on the CPU, ≈ 10 ms per grid
+            and threshold).
 
     The metric objects are built once: ``reset()`` keeps them on their device (rebuilding them would put them
     back on the CPU). Value checks are off: every check is a device sync, and the inputs are sigmoids and
     data-module targets.
     """
 
-    def __init__(self, categories: Sequence[str], thresholds: Sequence[float] = DEFAULT_VOXEL_THRESHOLDS):
+    def __init__(self, categories: Sequence[str], thresholds: Sequence[float] = DEFAULT_VOXEL_THRESHOLDS,
+                 fscore: bool = True):
         super().__init__()
         self.categories = list(categories)
         self.thresholds = tuple(float(t) for t in thresholds)
@@ -54,20 +60,33 @@ class Evaluator(nn.Module):
         self.iou_refined = VoxelIoU(C, self.thresholds, validate_args=False)
         self.silhouette_iou = SilhouetteIoU(C, validate_args=False)
         self.pose_error = PoseError(C, validate_args=False)
+        self.fscore = bool(fscore)
+        if self.fscore:
+            self.fscore_coarse = VoxelFScore(C, self.thresholds, validate_args=False)
+            self.fscore_refined = VoxelFScore(C, self.thresholds, validate_args=False)
+
+    def _metrics(self) -> list:
+        fscores = [self.fscore_coarse, self.fscore_refined] if self.fscore else []
+        return [self.iou_coarse, self.iou_refined, self.silhouette_iou, self.pose_error, *fscores]
 
     def reset(self) -> None:
-        for metric in (self.iou_coarse, self.iou_refined, self.silhouette_iou, self.pose_error):
+        for metric in self._metrics():
             metric.reset()
 
-    def update(self, probs: Mapping[str, Tensor], batch: Mapping[str, Tensor]) -> None:
+    def update(self, probs: Mapping[str, Tensor], batch: Mapping[str, Tensor], fscore: bool = True) -> None:
         """Add one batch: ``probs`` from :func:`probabilities`; ``batch`` with ``voxels`` (B, 1, 32³),
-        ``silhouette`` (B, 1, H, W), ``pose`` (B, 6), ``K`` (B, 3, 3) and ``category`` (B,)."""
+        ``silhouette`` (B, 1, H, W), ``pose`` (B, 6), ``K`` (B, 3, 3) and ``category`` (B,). ``fscore``: score
+        F-score too (when the Evaluator measures it)."""
         cat = batch["category"]
         self.iou_coarse.update(probs["coarse"], batch["voxels"], cat)
         self.silhouette_iou.update(probs["silhouette"], batch["silhouette"], cat)
         self.pose_error.update(probs["pose"], batch["pose"], batch["K"], cat)
         if "refined" in probs:
             self.iou_refined.update(probs["refined"], batch["voxels"], cat)
+        if self.fscore and fscore:  # GT surfaces are sampled once per grid (psvh.evaluation.fscore's cache)
+            self.fscore_coarse.update(probs["coarse"], batch["voxels"], cat)
+            if "refined" in probs:
+                self.fscore_refined.update(probs["refined"], batch["voxels"], cat)
 
     def per_sample(self, probs: Mapping[str, Tensor], batch: Mapping[str, Tensor]) -> dict[str, Tensor]:
         """One row per image of the batch (:data:`PER_SAMPLE_COLUMNS`, on the CPU): IoU before/after at 0.4,
@@ -96,7 +115,9 @@ class Evaluator(nn.Module):
         return out
 
     def results(self) -> dict:
-        """Everything measured, as plain Python (``metrics.json``'s ``test``). torchmetrics returns 1-element
+        """Everything measured, as plain Python (``metrics.json``'s ``test``): ``iou_before`` / ``iou_after`` and
+        ``fscore_before`` / ``fscore_after`` (V / V⁺; F-score when measured), each ``{threshold: {"per_category",
+        "mean", "sample_mean"}}``, then silhouette IoU and pose. torchmetrics returns 1-element
         tensors as 0-d, so per-category entries are reshaped to (C,) / (C, T): one category is a common setup
         (one model per class)."""
         C = len(self.categories)
@@ -108,7 +129,10 @@ class Evaluator(nn.Module):
             return {c: _round(v) for c, v in zip(self.categories, values.reshape(C))}
 
         result: dict = {"thresholds": list(self.thresholds)}
-        for name, metric in (("iou_before", self.iou_coarse), ("iou_after", self.iou_refined)):
+        blocks = [("iou_before", self.iou_coarse), ("iou_after", self.iou_refined)]
+        if self.fscore:  # same layout as the IoU blocks
+            blocks += [("fscore_before", self.fscore_coarse), ("fscore_after", self.fscore_refined)]
+        for name, metric in blocks:
             if not metric.update_count:
                 continue
             r = metric.compute()

@@ -1,7 +1,8 @@
 """The occupancy threshold of each method chosen on the **val** split, then reported on test (issue #13): peers
 report IoU at the threshold that suits their method (Pix2Vox: the best of 0.2–0.5), so a fixed 0.4 alone
 compares methods at a threshold tuned for none of them. Choosing on val and reporting test keeps the test split
-unseen by the choice; the paper's fixed 0.4 stays the default column beside it."""
+unseen by the choice; the paper's fixed 0.4 stays the default column beside it. IoU and F-score@1 % blocks have
+the same layout, and each metric's threshold is chosen by its own val mean."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ def choose_threshold(val_blocks: Mapping[str, Mapping]) -> str:
     {"per_category", "mean", "sample_mean"}}`` as in metrics.json. Only val numbers are read."""
     scored = {t: b["mean"] for t, b in val_blocks.items() if b.get("mean") is not None}
     if not scored:
-        raise ValueError("no val IoU to choose a threshold from (empty val split?)")
+        raise ValueError("no val score (IoU or F-score) to choose a threshold from (empty val split?)")
     best = max(scored.values())
     tied = sorted(t for t, m in scored.items() if m == best)
     return PAPER_THRESHOLD if PAPER_THRESHOLD in tied else tied[0]

@@ -27,7 +27,8 @@ class ReconstructionModule(L.LightningModule):
         model: the whole model (:func:`psvh.model.build_model`).
         categories: category names, in the order of the data's category ids.
         test_hull: hull used at validation/test: ``predicted`` (S-Net + P-Net), ``gt`` or ``none``.
-        thresholds: IoU thresholds reported (0.4 is the paper's).
+        thresholds: IoU and F-score thresholds reported (0.4 is the paper's).
+        fscore: measure F-score@1 % in the test epoch (never in validation: :class:`psvh.evaluation.Evaluator`).
         refine: evaluate V⁺ (R-Net); False evaluates V-, S- and P-Net only (a coarse checkpoint).
         run_config: the resolved config stored in every checkpoint (:meth:`on_save_checkpoint`).
         stage_key: the stage's config key (:func:`psvh.pipeline.stage_key`), stored beside it.
@@ -39,7 +40,8 @@ class ReconstructionModule(L.LightningModule):
 
     def __init__(self, model: PSVHModel, categories: Sequence[str], test_hull: HullSource = "predicted",
                  thresholds: Sequence[float] = DEFAULT_VOXEL_THRESHOLDS, refine: bool = True,
-                 run_config: dict | None = None, stage_key: str | None = None, stage_name: str | None = None):
+                 run_config: dict | None = None, stage_key: str | None = None, stage_name: str | None = None,
+                 fscore: bool = True):
         super().__init__()
         if stage_name is not None:
             self.stage_name = stage_name
@@ -50,7 +52,7 @@ class ReconstructionModule(L.LightningModule):
             raise ValueError("test_hull='none' needs an R-Net with 1 input map (ablation=no_hull)")
         self.refine_at_test = refine
         self.run_config, self.stage_key = run_config, stage_key
-        self.evaluator = Evaluator(self.categories, thresholds)
+        self.evaluator = Evaluator(self.categories, thresholds, fscore=fscore)
         self._per_sample_rows: list[dict[str, Tensor]] = []
         self.per_sample: dict[str, Tensor] | None = None  # set at the end of each test epoch
         self.results: dict | None = None  # set at the end of each test epoch (see on_test_epoch_end)
@@ -61,13 +63,13 @@ class ReconstructionModule(L.LightningModule):
                           silhouette_gt=batch.get("silhouette"), pose_gt=batch.get("pose"))
 
     # ----------------------------------------------------------------------------- evaluation
-    def _evaluate_batch(self, batch: dict) -> dict[str, Tensor]:
+    def _evaluate_batch(self, batch: dict, fscore: bool) -> dict[str, Tensor]:
         probs = probabilities(self.predict_all(batch, self.test_hull, refine=self.refine_at_test))
-        self.evaluator.update(probs, batch)
+        self.evaluator.update(probs, batch, fscore=fscore)
         return probs
 
     def validation_step(self, batch: dict, batch_idx: int) -> None:
-        self._evaluate_batch(batch)
+        self._evaluate_batch(batch, fscore=False)  # F-score (CPU-bound) is for the test epoch only
 
     def on_validation_epoch_end(self) -> None:
         self.log_dict(self.evaluator.summary(prefix="val/"), sync_dist=False)
@@ -78,7 +80,7 @@ class ReconstructionModule(L.LightningModule):
         self._per_sample_rows, self.per_sample, self.results = [], None, None
 
     def test_step(self, batch: dict, batch_idx: int) -> None:
-        self._per_sample_rows.append(self.evaluator.per_sample(self._evaluate_batch(batch), batch))
+        self._per_sample_rows.append(self.evaluator.per_sample(self._evaluate_batch(batch, fscore=True), batch))
 
     def on_test_epoch_end(self) -> None:
         """Results are computed here, inside the test epoch: under DDP the metric states are still on this

@@ -213,14 +213,14 @@ def test_run_baselines_known_answers(all_split_datamodule):
 
     res = run_baselines(dm, features=lambda images: images.flatten(1), silhouette_and_pose=gt_predictor,
                         batch_size=3)
-    assert set(res.iou) == set(res.seconds) == set(BASELINES)
+    assert set(res.iou) == set(res.seconds) == set(res.fscore) == set(BASELINES)
     assert all(s >= 0 for s in res.seconds.values())
     for name in ("nearest_shape_oracle", "image_retrieval"):  # the test shapes are training shapes
-        for block in res.iou[name].values():
+        for block in [*res.iou[name].values(), *res.fscore[name].values()]:   # identical grids: IoU = F = 1
             assert block["mean"] == block["sample_mean"] == 1.0 and set(block["per_category"].values()) == {1.0}
     # retrieval found the very model of each test image (identity features on identical images)
     assert res.retrieved.tolist() == [i // 2 for i in range(len(test))]
-    assert res.iou["hull_predicted"] == res.iou["hull_gt"]
+    assert res.iou["hull_predicted"] == res.iou["hull_gt"] and res.fscore["hull_predicted"] == res.fscore["hull_gt"]
     # the prior: the brute-force mean of each category's grids, scored per object
     voxels = torch.from_numpy(test.index.voxels.copy())
     category = torch.from_numpy(test.index.category.copy())
@@ -254,7 +254,8 @@ def test_a_given_retrieval_database_is_used_not_recomputed(all_split_datamodule)
 
 def test_run_baselines_leaves_out_what_it_has_no_callable_for(all_split_datamodule):
     res = run_baselines(all_split_datamodule, baselines=("category_prior", "image_retrieval", "hull_predicted"))
-    assert list(res.iou) == ["category_prior"] and res.retrieved.numel() == 0
+    assert list(res.iou) == list(res.fscore) == ["category_prior"] and res.retrieved.numel() == 0
+    assert run_baselines(all_split_datamodule, baselines=("category_prior",), fscore=False).fscore == {}
     with pytest.raises(ValueError, match="unknown baselines \\['prior'\\]"):
         run_baselines(all_split_datamodule, baselines=("prior",))
 
