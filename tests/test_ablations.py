@@ -209,6 +209,45 @@ def test_baseline_rows_and_the_val_chosen_table(tmp_path):
     assert table_row(chosen_md, "Baseline: category prior (t=0.2)")[2] == "0.470 (–)"
 
 
+def test_fscore_columns_beside_iou_for_method_and_baseline_rows(tmp_path):
+    """F@1 % at 0.4 and at the F-score's own val-chosen threshold, for the rows whose metrics hold them ("–" for the
+    others); the IoU cells are those of the same sweep without F-score; the csv holds every F-score value."""
+    cats = ["car", "chair"]
+    b = lambda car, chair: block({"car": car, "chair": chair}, (car + chair) / 2, (car + chair) / 2 + 0.01)  # noqa
+    plain = sweep_of(tmp_path / "plain", cats, b(0.8, 0.6), b(0.7, 0.5))
+    sweep = sweep_of(tmp_path / "f", cats, b(0.8, 0.6), b(0.7, 0.5))
+    full = json.loads((sweep / "job0" / "metrics.json").read_text())
+    full["test"]["fscore_after"] = {"0.4": b(0.5, 0.3)}
+    full["before_refine"]["fscore"] = {"0.4": b(0.4, 0.2)}
+    full["val_chosen"] = {"fscore_after": {"threshold": 0.3, "val_mean": 0.6, "test": b(0.55, 0.35)}}
+    (sweep / "job0" / "metrics.json").write_text(json.dumps(full))
+    base = metrics(cats, b(0.8, 0.6)) | {"baselines": {
+        "category_prior": {"iou": {"0.4": b(0.6, 0.3)}, "fscore": {"0.4": b(0.2, 0.1)},
+                           "fscore_val_chosen": {"threshold": 0.2, "val_mean": 0.3, "test": b(0.25, 0.15)}},
+        "nearest_shape_oracle": {"iou": {"0.4": b(0.9, 0.7)}}}}
+    for folder in (plain, sweep):
+        write_job(folder / "baselines", base if folder == sweep else metrics(cats, b(0.8, 0.6)) | {
+            "baselines": {k: {"iou": v["iou"]} for k, v in base["baselines"].items()}}, sweep_job="baselines")
+        ablations.tables(folder)
+    table1, without = (sweep / "table1.md").read_text(), (plain / "table1.md").read_text()
+    assert "**Table 1: shape IoU and F-score@1 %**" in table1 and "| Mean | F@1 % | F@1 % (val t) |" in table1
+    assert "F@1 %" not in without
+    assert table_row(table1, "After Refine.")[3:] == ["0.400", "0.450 (t=0.3)"]
+    assert table_row(table1, "Before Refine.")[3:] == ["0.300", "–"]
+    assert table_row(table1, "Refine. w/o H")[3:] == ["–", "–"]            # its metrics hold no F-score
+    assert table_row(table1, "Baseline: category prior")[3:] == ["0.150", "0.200 (t=0.2)"]
+    assert table_row(table1, "Oracle: nearest training shape")[3:] == ["–", "–"]
+    for label in ("After Refine.", "Before Refine.", "Refine. w/o H", "Baseline: category prior"):
+        assert table_row(table1, label)[:3] == table_row(without, label)
+    assert "1 % of the grid's side" in table1 and "marching-cubes surface" in table1
+    rows = {r["row"]: r for r in csv.DictReader((sweep / "table1.csv").open())}
+    after = rows["After Refine."]
+    assert (float(after["fscore_car"]), float(after["fscore_chair"]), float(after["fscore_mean"])) == (0.5, 0.3, 0.4)
+    assert float(after["fscore_sample_mean"]) == pytest.approx(0.41) and after["fscore_threshold"] == ""
+    assert float(after["fscore_val_threshold"]) == 0.3 and float(after["fscore_val_chair"]) == 0.35
+    assert rows["Refine. w/o H"]["fscore_mean"] == "" and float(rows["After Refine."]["mean"]) == 0.7
+
+
 def test_two_jobs_of_one_role_are_refused(tmp_path):
     after = block({"car": 0.5}, 0.5, 0.5)
     sweep = sweep_of(tmp_path, ["car"], after, after)
@@ -406,6 +445,21 @@ def test_cells_and_margins_are_mean_and_sample_std_over_seeds(tmp_path):
     car = next(r for r in rows if r["row"] == "After − Before" and r["column"] == "car")
     assert math.isclose(float(car["mean"]), 0.15) and math.isclose(float(car["std"]), math.sqrt(0.005))
     assert car["seeds"] == "2" and math.isclose(float(car["seed_0"]), 0.1) and math.isclose(float(car["seed_1"]), 0.2)
+
+
+def test_seeds_table_has_an_fscore_column_where_the_runs_measured_it(tmp_path):
+    sweeps = two_seeds(tmp_path)
+    for s, (after, before) in {0: (0.5, 0.3), 1: (0.7, 0.4)}.items():
+        full = sweeps[s].ablations["full"]
+        full["test"]["fscore_after"] = {"0.4": block({"car": after, "chair": after}, after, after)}
+        full["before_refine"]["fscore"] = {"0.4": block({"car": before, "chair": before}, before, before)}
+    text = ablations.seeds_table(tmp_path, sweeps)
+    assert "| | car | chair | Mean | F@1 % |" in text
+    assert table_row(text, "After Refine.")[3] == "0.600 ± 0.141"
+    assert table_row(text, "After − Before")[3] == "0.250 ± 0.071"         # per seed 0.2, 0.3
+    assert table_row(text, "Refine. w/o H")[3] == "–"                      # no F-score in that run
+    assert table_row(text, "After − w/o 2 prob. maps")[3] == "–"
+    assert "F-score@1 % at 0.4" in text
 
 
 def test_one_seed_has_no_spread_and_flags_nothing(tmp_path):

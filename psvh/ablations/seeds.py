@@ -21,7 +21,7 @@ import io
 import statistics
 from pathlib import Path
 
-from psvh.ablations.tables import ROW_SOURCE, Sweep, iou_row, categories_of
+from psvh.ablations.tables import ROW_SOURCE, Sweep, categories_of, fscore_cells, iou_row
 from psvh.io import atomic_write_text
 
 MARGINS = {  # label → (minuend row, subtrahend row), rows of Table 1 (ROW_SOURCE)
@@ -32,10 +32,12 @@ MARGINS = {  # label → (minuend row, subtrahend row), rows of Table 1 (ROW_SOU
     "After − w/o end-to-end": ("After Refine.", "Refine. w/o end-to-end"),
 }
 MEAN = "Mean"  # the column of the per-category means' mean (the paper's)
+FSCORE = "F@1 %"  # F-score@1 % at 0.4, mean of the per-category means (where the runs measured it)
 
 
 def seed_cells(sweep: Sweep, columns: list[str]) -> dict[str, dict[str, float | None]]:
-    """Table 1 of one seed's sweep: row label → column (each category, then :data:`MEAN`) → IoU at 0.4."""
+    """Table 1 of one seed's sweep: row label → column (each category, then :data:`MEAN`) → IoU at 0.4, and
+    :data:`FSCORE` → F-score@1 % at 0.4 where the run measured it."""
     cells = {}
     for label, (ablation, which) in ROW_SOURCE.items():
         metrics = sweep.ablations.get(ablation)
@@ -43,6 +45,9 @@ def seed_cells(sweep: Sweep, columns: list[str]) -> dict[str, dict[str, float | 
             continue
         row = iou_row(metrics, which, metrics["run_dir"])
         cells[label] = {**{c: row["per_category"].get(c) for c in columns}, MEAN: row["mean"]}
+        fscore = fscore_cells(metrics, which, metrics["run_dir"]).get(FSCORE)
+        if fscore is not None:
+            cells[label][FSCORE] = fscore["mean"]
     return cells
 
 
@@ -51,7 +56,7 @@ def margin_cells(cells: dict[str, dict[str, float | None]]) -> dict[str, dict[st
     out = {}
     for label, (a, b) in MARGINS.items():
         if a in cells and b in cells:
-            out[label] = {c: None if cells[a][c] is None or cells[b][c] is None else cells[a][c] - cells[b][c]
+            out[label] = {c: None if cells[a][c] is None or cells[b].get(c) is None else cells[a][c] - cells[b][c]
                           for c in cells[a]}
     return out
 
@@ -86,7 +91,9 @@ def seeds_table(folder: Path, sweeps: dict[int, Sweep]) -> str:
     per_seed = {s: seed_cells(sw, columns) for s, sw in sweeps.items()}
     per_seed_margins = {s: margin_cells(cells) for s, cells in per_seed.items()}
     seeds = sorted(sweeps)
-    header = "| | " + " | ".join([*columns, MEAN]) + " |\n|---|" + "---|" * (len(columns) + 1) + "\n"
+    with_fscore = any(FSCORE in row for cells in per_seed.values() for row in cells.values())
+    shown = [*columns, MEAN, *([FSCORE] if with_fscore else [])]
+    header = "| | " + " | ".join(shown) + " |\n|---|" + "---|" * len(shown) + "\n"
     buffer = io.StringIO()
     writer = csv.writer(buffer)
     writer.writerow(["kind", "row", "column", "mean", "std", "seeds", *(f"seed_{s}" for s in seeds)])
@@ -100,7 +107,7 @@ def seeds_table(folder: Path, sweeps: dict[int, Sweep]) -> str:
         labels = list(dict.fromkeys(label for t in tables.values() for label in t))
         for label in labels:
             cells = []
-            for column in [*columns, MEAN]:
+            for column in shown:
                 values = [tables[s].get(label, {}).get(column) for s in seeds]
                 mean, std, n = summarise(values)
                 flag = kind == "margin" and unsettled(mean, std)
@@ -111,6 +118,7 @@ def seeds_table(folder: Path, sweeps: dict[int, Sweep]) -> str:
             text.append(f"| {label} | " + " | ".join(cells) + " |\n")
     text.append("\nstd: sample standard deviation over the seeds (n − 1). Each seed generates its own data and "
                 "initialises its own nets. Mean column: the mean of the per-category means (the paper's). "
+                + (f"{FSCORE}: F-score@1 % at 0.4, the same mean (Table 1's). " if with_fscore else "")
                 + (f"Not settled by these seeds: {', '.join(flagged)}." if flagged else
                    "Every margin exceeds twice its std." if len(seeds) > 1 else "One seed: no spread."))
     markdown = "".join(text) + "\n"

@@ -40,9 +40,17 @@ BASELINE_ROWS = {"Baseline: category prior": "category_prior",
                  "Hull alone (GT S, pose)": "hull_gt"}
 MEAN_NOTE = ("Mean = mean of the per-category means (the paper's); per-sample mean (Pix2Vox's \"overall\"): "
              "{}.")
+# Table 1's F-score@1 % columns (label → csv prefix): at the paper's 0.4, and at the F-score's own val-chosen threshold
+FSCORE_COLUMNS = {"F@1 %": "fscore", "F@1 % (val t)": "fscore_val"}
+FSCORE_NOTE = ("F@1 %: F-score at 1 % of the grid's side (Tatarchenko et al. 2019, as Pix2Vox++): 8,192 points "
+               "sampled on the marching-cubes surface of the prediction at the threshold and on the GT's; a point "
+               "counts where the other set has one within that distance; F = 2PR/(P + R). Mean of the per-category "
+               "means, at 0.4 and at the threshold (t) that maximises the row's own val F-score; per category and "
+               "per sample in table1.csv.")
 # a table row, as a metrics.json block holds it: {"per_category": {name: value or None}, "mean": mean of the
 # per-category means, "sample_mean": mean over samples} (a median row: "sample_stat": "sample_median", its
-# "sample_mean" slot then holding the median over all samples)
+# "sample_mean" slot then holding the median over all samples); optionally "extra": {column label: such a block,
+# with "threshold" where it was chosen} for columns after Mean (Table 1's F-score)
 Row = dict
 
 
@@ -61,6 +69,28 @@ def iou_row(metrics: dict, which: str, where: str = "metrics.json") -> Row:
     else:
         block = metrics["test"]["iou_after"]
     return _block_row(block["0.4"], where)
+
+
+def fscore_cells(metrics: dict, which: str, where: str = "metrics.json") -> dict[str, Row]:
+    """Table 1's :data:`FSCORE_COLUMNS` of Stage-1 V (``which="before"``) or V⁺ (``"after"``): F-score@1 % at 0.4
+    and at its own val-chosen threshold; what the metrics do not hold (written without F-score) is left out."""
+    chosen = metrics.get("val_chosen", {})
+    if which == "before":
+        return _fscore_extra(metrics.get("before_refine", {}).get("fscore"), chosen.get("fscore_before"), where)
+    return _fscore_extra(metrics["test"].get("fscore_after"), chosen.get("fscore_after"), where)
+
+
+def _fscore_extra(blocks: dict | None, chosen: dict | None, where: str) -> dict[str, Row]:
+    out = {}
+    if blocks and "0.4" in blocks:
+        out["F@1 %"] = _block_row(blocks["0.4"], where)
+    if chosen:
+        out["F@1 % (val t)"] = _block_row(chosen["test"], where) | {"threshold": chosen["threshold"]}
+    return out
+
+
+def _with_extra(row: Row, extra: dict[str, Row]) -> Row:
+    return row | {"extra": extra} if extra else row
 
 
 def _block_row(block: dict, where: str) -> Row:
@@ -112,28 +142,46 @@ def _paper_cells(ref: tuple | None, columns: list[str]) -> list:
     return [by_name.get(c) for c in columns] + [mean]
 
 
+def _extra_cell(block: Row | None, digits: int) -> str:
+    if block is None:
+        return "–"
+    return _fmt(block["mean"], digits) + (f" (t={block['threshold']:.1f})" if "threshold" in block else "")
+
+
 def write_table(folder: Path, name: str, title: str, columns: list[str], rows: dict[str, Row],
-                paper: dict[str, tuple], digits: int = 3, note: str = "") -> str:
+                paper: dict[str, tuple], digits: int = 3, note: str = "", extra: dict[str, str] | None = None) -> str:
     """``name.md`` (ours, then the paper's in parentheses) and ``name.csv`` (both, machine-readable).
 
     columns: category names in print order; rows: label → :class:`Row`; paper: label → values in
     :data:`PAPER_COLUMNS` order + the paper's Mean. The "Mean" column is each row's ``mean`` (the mean of the
     per-category means); a footnote says so and lists each row's ``sample_mean`` (a median row's median over
-    all samples, named so). The csv's ``sample_stat`` column names what its ``sample_mean`` column holds."""
-    header = "| | " + " | ".join([*columns, "Mean"]) + " |\n|---|" + "---|" * (len(columns) + 1) + "\n"
+    all samples, named so). The csv's ``sample_stat`` column names what its ``sample_mean`` column holds.
+    extra: column label → csv prefix of columns after Mean (each row's ``extra[label]``, e.g. Table 1's F-score):
+    the markdown prints their ``mean`` (and threshold), the csv ``<prefix>_<category>``, ``_mean``,
+    ``_sample_mean`` and ``_threshold``; a column no row has is left out."""
+    extra = {label: prefix for label, prefix in (extra or {}).items()
+             if any(label in row.get("extra", {}) for row in rows.values())}
+    header = ("| | " + " | ".join([*columns, "Mean", *extra]) + " |\n|---|" + "---|" * (len(columns) + 1 + len(extra))
+              + "\n")
     lines = [f"**{title}** — ours (paper)\n\n", header]
     buffer = io.StringIO()
     writer = csv.writer(buffer)
     writer.writerow(["row", *columns, "mean", "sample_mean", "sample_stat", *(f"paper_{c}" for c in columns),
-                     "paper_mean"])
+                     "paper_mean", *(f"{prefix}_{c}" for prefix in extra.values()
+                                     for c in [*columns, "mean", "sample_mean", "threshold"])])
     overall = []
     for label, row in rows.items():
         values = [row["per_category"].get(c) for c in columns] + [row["mean"]]
         ref = _paper_cells(paper.get(label), columns)
         cells = [f"{_fmt(v, digits)} ({_fmt(p, digits)})" for v, p in zip(values, ref)]
+        blocks = [row.get("extra", {}).get(e) for e in extra]
+        cells += [_extra_cell(b, digits) for b in blocks]
         lines.append(f"| {label} | " + " | ".join(cells) + " |\n")
         stat = row.get("sample_stat", "sample_mean")
-        writer.writerow([label, *values, row["sample_mean"], stat, *ref])
+        extra_values = [v for b in blocks for v in ([None] * (len(columns) + 3) if b is None else
+                        [*(b["per_category"].get(c) for c in columns), b["mean"], b["sample_mean"],
+                         b.get("threshold")])]
+        writer.writerow([label, *values, row["sample_mean"], stat, *ref, *extra_values])
         named = ("" if stat == "sample_mean" else
                  " (its Mean: of the per-category medians; here: median over all samples)")
         overall.append(f"{label}{named} {_fmt(row['sample_mean'], digits)}")
@@ -194,10 +242,12 @@ def table_specs(sweep: Sweep) -> list[dict]:
     columns = categories_of(results)
     full, where = results["full"], results["full"]["run_dir"]
     protocol = full["protocol"]
-    table1 = {row: iou_row(results[a], which, results[a]["run_dir"]) for row, (a, which) in ROW_SOURCE.items()
-              if a in results}
+    table1 = {row: _with_extra(iou_row(results[a], which, results[a]["run_dir"]),
+                               fscore_cells(results[a], which, results[a]["run_dir"]))
+              for row, (a, which) in ROW_SOURCE.items() if a in results}
     named = {a for a, _ in ROW_SOURCE.values()}
-    table1 |= {a: iou_row(m, "after", m["run_dir"]) for a, m in sorted(results.items()) if a not in named}
+    table1 |= {a: _with_extra(iou_row(m, "after", m["run_dir"]), fscore_cells(m, "after", m["run_dir"]))
+               for a, m in sorted(results.items()) if a not in named}
     note = (f"Shape IoU at 0.4, mean of per-image IoU per category; {protocol['test_objects']} test objects × "
             f"{protocol['views_per_model']} views, split sha256 {protocol['split_sha256_12']}, "
             f"data {protocol['dataset_root']}. Before Refine. is Stage-1 V (the coarse checkpoint). "
@@ -208,13 +258,18 @@ def table_specs(sweep: Sweep) -> list[dict]:
     baselines = sweep.evaluations.get("baselines")
     if baselines is not None:  # the same test images: the rows below the method's tell recognition from reconstruction
         categories_of({"full": full, "baselines": baselines})
-        table1 |= {label: _block_row(baselines["baselines"][name]["iou"]["0.4"], baselines["run_dir"])
-                   for label, name in BASELINE_ROWS.items() if name in baselines["baselines"]}
+        where = baselines["run_dir"]
+        table1 |= {label: _with_extra(_block_row(entry["iou"]["0.4"], where),
+                                      _fscore_extra(entry.get("fscore"), entry.get("fscore_val_chosen"), where))
+                   for label, name in BASELINE_ROWS.items() if (entry := baselines["baselines"].get(name))}
         note += (" Baselines: the category's voxel-wise mean training shape; the GT shape of the nearest training "
                  "view in stage 1's V-Net features (no GT at test time); the oracle picks the training shape of best "
                  "IoU with the GT (an upper bound of any retrieval); the PSVH layer's hull H alone.")
-    specs = [dict(name="table1", title="Table 1: shape IoU", columns=columns, rows=table1, paper=PAPER_TABLE1,
-                  note=note)]
+    title = "Table 1: shape IoU"
+    if any("extra" in row for row in table1.values()):
+        title, note = title + " and F-score@1 %", note + " " + FSCORE_NOTE
+    specs = [dict(name="table1", title=title, columns=columns, rows=table1, paper=PAPER_TABLE1, note=note,
+                  extra=FSCORE_COLUMNS)]
     chosen = val_chosen_rows(results, baselines)
     if chosen:
         specs.append(dict(name="table1_val_chosen", title="Table 1 at thresholds chosen on val", columns=columns,
