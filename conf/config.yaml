@@ -24,8 +24,9 @@ test_data: {}
 choose_thresholds_on_val: true
 # F-score@1 % beside every IoU of the evaluations (psvh/evaluation/fscore.py: 8192 points on the marching-cubes
 # surfaces, distance 1 % of the grid's side; each threshold also chosen on val): metrics.json's fscore_* blocks,
-# baselines included. CPU-bound: about 24 ms per grid at the 4 thresholds, 47 ms per test image (V and V+), on a
-# 2-core AMD EPYC; false leaves the blocks out. Never in training or validation, never in stage keys.
+# baselines included. CPU-bound: about 46 ms per test image (V and V+) on a 2-core AMD EPYC
+# (python -m psvh.evaluation.fscore_bench); false leaves the blocks out. Never in training or validation, never
+# in stage keys.
 fscore: true
 # Also score Table 1's baselines on the same test images (category prior, image retrieval in stage 1's V-Net
 # features, nearest-shape oracle, visual hull from predicted / GT S and pose): metrics.json's baselines block.

@@ -35,9 +35,9 @@ ways, bit for bit: ``tests/evaluation/test_fscore.py``). Per sample, the GT surf
 once (and reused across the views of a model, which share the grid, and across V and V⁺: a small cache keyed by
 the grid), a prediction's surface once per threshold that changes the occupancy, and marching cubes runs on the
 occupied box only. Cost, CPU time per grid at the 4 thresholds with 8,192 points (smooth 32³ predictions, a
-2-core AMD EPYC shared with two trainings): ≈ 24 ms with the GT shared by the views of a model, ≈ 29 ms
-without; the first implementation (whole-grid marching cubes, two KD-tree queries per threshold) took
-≈ 66 ms. ``compute()`` of :class:`VoxelFScore` has the 0-d caveat of :mod:`psvh.evaluation.metrics`:
+2-core AMD EPYC shared with two trainings; ``python -m psvh.evaluation.fscore_bench``): 23–31 ms over several
+runs, where the first implementation (whole-grid marching cubes, two KD-tree queries per threshold) took
+59–68 ms in the same runs. ``compute()`` of :class:`VoxelFScore` has the 0-d caveat of :mod:`psvh.evaluation.metrics`:
 torchmetrics squeezes 1-element results, so read ``per_category`` as ``.reshape(C, T)``.
 """
 
@@ -152,8 +152,8 @@ _MAX_CELLS = 128   # cells per axis of a reference's table at most (larger cells
 class _Reference(NamedTuple):
     """Points hashed into cubic cells of side ``cell`` ≥ ``distance`` (so a ball of radius ``distance`` around a
     point of cell c meets only cells c − 1, c, c + 1 along each axis): cell ``(i, j, k)`` covers
-    ``origin + cell · ([i, i + 1) × [j, j + 1) × [k, k + 1))``, key ``(i·n + j)·n + k``; ``bounds[key]:bounds[key + 1]``
-    are its points' columns in ``xyz`` (sorted by key)."""
+    ``origin + cell · ([i, i + 1) × [j, j + 1) × [k, k + 1))``, key ``(i·n + j)·n + k``;
+    ``bounds[key]:bounds[key + 1]`` are its points' columns in ``xyz`` (sorted by key)."""
 
     cell: float
     origin: np.ndarray      # (3,)
