@@ -90,8 +90,9 @@ def test_metrics_json(chain):
     assert 0.0 <= pose["rotation_median_deg"] <= 180.0 and pose["translation_category_mean_pct"] >= 0.0
     assert set(pose["rotation_median_deg_per_category"]) == {"car", "chair"}
     assert set(metrics["before_refine"]) == {"iou", "pose", "silhouette_iou", "fscore"}
-    for name in ("fscore_before", "fscore_after"):  # F-score@1 %, the IoU blocks' layout
-        assert set(test[name]) == set(test["iou_after"]) and set(test[name]["0.4"]["per_category"]) == {"car", "chair"}
+    assert "fscore_before" not in test  # F-score of the output V⁺ only; stage 1's V in before_refine
+    for block in (test["fscore_after"], metrics["before_refine"]["fscore"]):  # the IoU blocks' layout
+        assert set(block) == set(test["iou_after"]) and set(block["0.4"]["per_category"]) == {"car", "chair"}
     protocol = metrics["protocol"]
     split = json.loads((Path(chain.cfg.data.root) / "split.json").read_text())
     assert protocol["test_objects"] == sum(len(v) for v in split["test"].values()) == 2

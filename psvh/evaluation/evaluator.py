@@ -41,9 +41,9 @@ class Evaluator(nn.Module):
     Args:
         categories: category names, in the order of the data's category ids.
         thresholds: voxel IoU (and F-score) thresholds reported (0.4 is the paper's, :data:`R2N2_VOXEL_THRESHOLD`).
-        fscore: also measure F-score@1 % (:mod:`psvh.evaluation.fscore`) at those thresholds, where
-            :meth:`update` is asked to (the test epoch; validation skips it: it runs on the CPU, ≈ 25 ms per grid
-            at 4 thresholds).
+        fscore: also measure F-score@1 % (:mod:`psvh.evaluation.fscore`) at those thresholds, of the model's
+            output (V⁺ when refined, else V), where :meth:`update` is asked to (the test epoch; validation skips
+            it: it runs on the CPU, ≈ 25 ms per grid at 4 thresholds).
 
     The metric objects are built once: ``reset()`` keeps them on their device (rebuilding them would put them
     back on the CPU). Value checks are off: every check is a device sync, and the inputs are sigmoids and
@@ -84,9 +84,13 @@ class Evaluator(nn.Module):
         if "refined" in probs:
             self.iou_refined.update(probs["refined"], batch["voxels"], cat)
         if self.fscore and fscore:  # GT surfaces are sampled once per grid (psvh.evaluation.fscore's cache)
-            self.fscore_coarse.update(probs["coarse"], batch["voxels"], cat)
+            # the model's output only: V⁺ when refined, else V. A refined model's V is not what any table
+            # reads (Table 1's "before" is stage 1's V, scored by its own coarse evaluation), and F-score is
+            # the evaluation's CPU-bound part (half of it saved)
             if "refined" in probs:
                 self.fscore_refined.update(probs["refined"], batch["voxels"], cat)
+            else:
+                self.fscore_coarse.update(probs["coarse"], batch["voxels"], cat)
 
     def per_sample(self, probs: Mapping[str, Tensor], batch: Mapping[str, Tensor]) -> dict[str, Tensor]:
         """One row per image of the batch (:data:`PER_SAMPLE_COLUMNS`, on the CPU): IoU before/after at 0.4,
@@ -116,7 +120,7 @@ class Evaluator(nn.Module):
 
     def results(self) -> dict:
         """Everything measured, as plain Python (``metrics.json``'s ``test``): ``iou_before`` / ``iou_after`` and
-        ``fscore_before`` / ``fscore_after`` (V / V⁺; F-score when measured), each ``{threshold: {"per_category",
+        ``fscore_before`` / ``fscore_after`` (V / V⁺; F-score when measured: V⁺'s, or V's without R-Net), each ``{threshold: {"per_category",
         "mean", "sample_mean"}}``, then silhouette IoU and pose. torchmetrics returns 1-element
         tensors as 0-d, so per-category entries are reshaped to (C,) / (C, T): one category is a common setup
         (one model per class)."""

@@ -47,12 +47,16 @@ def test_fscore_blocks_match_fscore_per_sample():
     evaluator.update({k: v[2:] for k, v in probs.items()}, {k: v[2:] for k, v in batch.items()})
     results = evaluator.results()
     cat = batch["category"]
-    assert results["fscore_before"] == expected_blocks(probs["coarse"], batch["voxels"], cat)
     assert results["fscore_after"] == expected_blocks(probs["refined"], batch["voxels"], cat)
-    assert results["fscore_before"] != results["fscore_after"]
-    for name in ("fscore_before", "fscore_after"):      # the IoU blocks' layout
-        assert set(results[name]) == set(results["iou_before"]) == {"0.3", "0.5"}
-        assert all(set(b) == {"per_category", "mean", "sample_mean"} for b in results[name].values())
+    assert "fscore_before" not in results                # a refined model: its output V⁺ only
+    only_v = Evaluator(CATS, THRESHOLDS)                  # a coarse checkpoint: V is the output
+    only_v.update({k: v for k, v in probs.items() if k != "refined"}, batch)
+    v_results = only_v.results()
+    assert v_results["fscore_before"] == expected_blocks(probs["coarse"], batch["voxels"], cat)
+    assert v_results["fscore_before"] != results["fscore_after"]
+    for name, r in (("fscore_before", v_results), ("fscore_after", results)):  # the IoU blocks' layout
+        assert set(r[name]) == set(r["iou_before"]) == {"0.3", "0.5"}
+        assert all(set(b) == {"per_category", "mean", "sample_mean"} for b in r[name].values())
 
 
 def test_iou_blocks_do_not_change_with_fscore_and_validation_skips_it():
@@ -65,7 +69,7 @@ def test_iou_blocks_do_not_change_with_fscore_and_validation_skips_it():
     assert "fscore_before" not in b and "fscore_after" not in b
     validating = Evaluator(CATS, THRESHOLDS)
     validating.update(probs, batch, fscore=False)                         # what validation_step asks for
-    assert validating.results() == b and validating.fscore_coarse.update_count == 0
+    assert validating.results() == b and validating.fscore_refined.update_count == 0
     only_v = Evaluator(CATS, THRESHOLDS)                                  # a coarse checkpoint: V only
     only_v.update({k: v for k, v in probs.items() if k != "refined"}, batch)
     assert "fscore_before" in only_v.results() and "fscore_after" not in only_v.results()
