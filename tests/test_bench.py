@@ -58,6 +58,8 @@ def test_format_report_prints_every_row():
     assert "cudnn.benchmark False: as in training (trainer=cpu benchmark: False)" in text
     assert text.count("     0.53") == 3 and "make run trains 155.2 TFLOPs" in text and "1000/300/150 steps" in text
     assert "AMX" in text  # which of the README's two make-run times applies to this CPU
+    assert text.splitlines()[0].startswith("device cpu (x86_64), 2 threads")  # a report from before the cpu key
+    assert format_report({**report, "cpu": "AMD EPYC 7B13"}).splitlines()[0].startswith("device cpu (AMD EPYC 7B13)")
 
 
 def test_cpu_kind_names_the_precision():

@@ -16,7 +16,7 @@ import torch
 from psvh.bench.forward import BATCH, bench_forward, bench_hull_share, matmul_gflops
 from psvh.bench.training import bench_training_and_data, training_cudnn_benchmark
 from psvh.io import atomic_write_text
-from psvh.precision import cpu_precision
+from psvh.precision import cpu_name, cpu_precision
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -40,7 +40,8 @@ def main(argv: list[str] | None = None) -> int:
     cudnn_benchmark, cudnn_source = training_cudnn_benchmark(device)
     torch.backends.cudnn.benchmark = cudnn_benchmark
     repeat = 2 if args.quick else 5
-    report: dict = {"device": str(device), "machine": platform.processor() or platform.machine(),
+    # machine: the architecture string (as before); cpu: the model name every timing is reported with
+    report: dict = {"device": str(device), "machine": platform.processor() or platform.machine(), "cpu": cpu_name(),
                     "threads": torch.get_num_threads(), "autocast": "bfloat16" if use_bf16 else "float32",
                     "torch": torch.__version__, "batch": BATCH,
                     "cudnn_benchmark": cudnn_benchmark, "cudnn_benchmark_source": cudnn_source}
@@ -70,7 +71,8 @@ def cpu_kind(cpuinfo: str | None = None) -> str:
 
 
 def format_report(r: dict) -> str:
-    lines = [f"device {r['device']} ({r.get('gpu', r['machine'])}), {r['threads']} threads, {r['autocast']}",
+    lines = [f"device {r['device']} ({r.get('gpu', r.get('cpu', r['machine']))}), {r['threads']} threads, "
+             f"{r['autocast']}",
              *([cpu_kind()] if r["device"] == "cpu" else []),
              f"matmul 4096³: {r['matmul_gflops_per_s']:.0f} GFLOP/s (the limit below is relative to this)",
              f"cudnn.benchmark {r.get('cudnn_benchmark')}: as in training ({r.get('cudnn_benchmark_source', '?')})"]
