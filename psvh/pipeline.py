@@ -62,11 +62,11 @@ def build_module(cfg: DictConfig, stage: str, categories: list[str], refine: boo
     L.seed_everything(cfg.seed + seed_offset(cfg, stage), workers=True, verbose=False)
     common = dict(model=build_model(cfg.model, cfg.hull), categories=categories, test_hull=cfg.ablation.test_hull,
                   run_config=OmegaConf.to_container(cfg, resolve=True, enum_to_str=True),  # plain data to pickle
-                  stage_key=stage_key(cfg, stage) if is_trained(cfg, stage) else None)
+                  stage_key=stage_key(cfg, stage) if is_trained(cfg, stage) else None, fscore=fscore_enabled(cfg))
     if not is_trained(cfg, stage):
         from psvh.stages import ReconstructionModule
 
-        return ReconstructionModule(**common, refine=refine, fscore=fscore_enabled(cfg))
+        return ReconstructionModule(**common, refine=refine)
     common.update(stage_name=stage, trains=list(stage_definitions(cfg)[stage].trains))
     # partial: the model and the stored config are passed as they are (instantiate would recurse into them)
     return instantiate(cfg.training[stage].module, _partial_=True)(**common)

@@ -32,8 +32,8 @@ def batch(compose_psvh, tiny_overrides) -> dict:
 
 @pytest.fixture(scope="module")
 def make_module(compose_psvh, tiny_overrides):
-    def _make(stage: str):
-        return build_module(compose_psvh(*tiny_overrides), stage, ["car", "chair"])
+    def _make(stage: str, *overrides: str):
+        return build_module(compose_psvh(*tiny_overrides, *overrides), stage, ["car", "chair"])
 
     return _make
 
@@ -89,7 +89,9 @@ def test_training_step_and_backward_create_no_tensor_off_the_input_device(make_m
 
 @pytest.mark.parametrize("stage", ["coarse", "finetune"])
 def test_test_step_creates_no_tensor_off_the_input_device(make_module, batch, stage):
-    module = make_module(stage).eval()
+    # F-score@1 % is a host computation by design (marching cubes and point matching in numpy on a copy of the
+    # grids, psvh.evaluation.fscore), so it is off here: the rest of the test step must stay on the device
+    module = make_module(stage, "fscore=false").eval()
     module.refine_at_test = stage != "coarse"
     module.on_test_epoch_start()
     with torch.no_grad():
