@@ -12,6 +12,7 @@ from skimage.measure import marching_cubes, mesh_surface_area
 
 from psvh.evaluation import VoxelFScore, fscore_per_sample, surface_points
 from psvh.evaluation.fscore import fscore_of_points
+from psvh.evaluation.fscore_bench import shapes
 
 NAN = float("nan")
 KEYS = {"per_category", "count", "mean", "sample_mean", "thresholds"}
@@ -50,25 +51,6 @@ def kdtree_fscore(pred: np.ndarray, gt: np.ndarray, distance: float) -> float:
     precision = (cKDTree(gt).query(pred, k=1)[0] <= distance).mean()
     recall = (cKDTree(pred).query(gt, k=1)[0] <= distance).mean()
     return 0.0 if precision + recall == 0 else 2 * precision * recall / (precision + recall)
-
-
-def smooth_shapes(n: int, seed: int, size: int = 32) -> tuple[torch.Tensor, torch.Tensor]:
-    """Unions of ellipsoids (GT) and noisy, blurred copies (probabilities), like a trained net's V on them."""
-    from scipy.ndimage import gaussian_filter
-
-    rng = np.random.default_rng(seed)
-    axis = (np.arange(size) + 0.5) / size - 0.5
-    x, y, z = np.meshgrid(axis, axis, axis, indexing="ij")
-    gts, probs = [], []
-    for _ in range(n):
-        occ = np.zeros((size,) * 3, bool)
-        for _ in range(3):
-            c, r = rng.uniform(-0.2, 0.2, 3), rng.uniform(0.08, 0.3, 3)
-            occ |= ((x - c[0]) / r[0]) ** 2 + ((y - c[1]) / r[1]) ** 2 + ((z - c[2]) / r[2]) ** 2 <= 1
-        gts.append(occ)
-        probs.append(np.clip(gaussian_filter(occ.astype(float), 1.2) + rng.normal(0, 0.08, occ.shape), 0, 1))
-    return (torch.tensor(np.array(probs), dtype=torch.float32)[:, None],
-            torch.tensor(np.array(gts), dtype=torch.float32)[:, None])
 
 
 def grids(n: int, size: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -117,7 +99,7 @@ def test_surface_points_equal_the_whole_grid_sampler():
 def test_fast_fscore_equals_the_kdtree_definition_on_32_grids():
     """fscore_per_sample (cell hashing, cached GT surfaces) = the first implementation's definition (whole-grid
     sampler, full nearest-neighbour queries), bit for bit, at the default 8192 points and 1 %."""
-    probs, target = smooth_shapes(3, seed=5)
+    probs, target = shapes(3, 1, seed=5)      # unions of ellipsoids and blurred, noisy copies (the bench's)
     probs[2] = probs[1]                       # a repeated prediction and ground truth: served from the caches
     target[2] = target[1]
     thresholds = (0.2, 0.3, 0.4, 0.5)
