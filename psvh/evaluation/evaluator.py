@@ -21,7 +21,7 @@ from psvh.evaluation.metrics import (DEFAULT_VOXEL_THRESHOLDS, R2N2_VOXEL_THRESH
 # per_sample.csv's columns and their dtypes (kept on the CPU during the test epoch)
 PER_SAMPLE_COLUMNS = {"model_index": torch.int64, "view": torch.int64, "category": torch.int64,
                       "iou_before": torch.float32, "iou_after": torch.float32, "rotation_error_deg": torch.float32,
-                      "silhouette_iou": torch.float32}
+                      "silhouette_iou": torch.float32, "fscore": torch.float32}
 
 
 def probabilities(out: Mapping[str, Tensor]) -> dict[str, Tensor]:
@@ -61,6 +61,7 @@ class Evaluator(nn.Module):
         self.silhouette_iou = SilhouetteIoU(C, validate_args=False)
         self.pose_error = PoseError(C, validate_args=False)
         self.fscore = bool(fscore)
+        self._last_fscore: Tensor | None = None  # (B,) F-score at 0.4 of the last update's batch, for per_sample
         if self.fscore:
             self.fscore_coarse = VoxelFScore(C, self.thresholds, validate_args=False)
             self.fscore_refined = VoxelFScore(C, self.thresholds, validate_args=False)
@@ -78,6 +79,7 @@ class Evaluator(nn.Module):
         ``silhouette`` (B, 1, H, W), ``pose`` (B, 6), ``K`` (B, 3, 3) and ``category`` (B,). ``fscore``: score
         F-score too (when the Evaluator measures it)."""
         cat = batch["category"]
+        self._last_fscore = None
         self.iou_coarse.update(probs["coarse"], batch["voxels"], cat)
         self.silhouette_iou.update(probs["silhouette"], batch["silhouette"], cat)
         self.pose_error.update(probs["pose"], batch["pose"], batch["K"], cat)
@@ -87,14 +89,16 @@ class Evaluator(nn.Module):
             # the model's output only: V⁺ when refined, else V. A refined model's V is not what any table
             # reads (Table 1's "before" is stage 1's V, scored by its own coarse evaluation), and F-score is
             # the evaluation's CPU-bound part (half of it saved)
-            if "refined" in probs:
-                self.fscore_refined.update(probs["refined"], batch["voxels"], cat)
-            else:
-                self.fscore_coarse.update(probs["coarse"], batch["voxels"], cat)
+            metric = self.fscore_refined if "refined" in probs else self.fscore_coarse
+            metric.update(probs["refined" if "refined" in probs else "coarse"], batch["voxels"], cat)
+            if R2N2_VOXEL_THRESHOLD in self.thresholds:
+                self._last_fscore = metric.last_per_sample[:, self.thresholds.index(R2N2_VOXEL_THRESHOLD)]
 
     def per_sample(self, probs: Mapping[str, Tensor], batch: Mapping[str, Tensor]) -> dict[str, Tensor]:
         """One row per image of the batch (:data:`PER_SAMPLE_COLUMNS`, on the CPU): IoU before/after at 0.4,
-        rotation error (degrees), silhouette IoU. Without a refined shape, "after" repeats "before"."""
+        rotation error (degrees), silhouette IoU, and F-score@1 % at 0.4 of the model's output (V⁺, or V without
+        R-Net) as the last :meth:`update` of this batch scored it (NaN where it scored none). Without a refined
+        shape, "after" repeats "before"."""
         before = per_sample_voxel_iou(probs["coarse"], batch["voxels"], R2N2_VOXEL_THRESHOLD)
         after = (per_sample_voxel_iou(probs["refined"], batch["voxels"], R2N2_VOXEL_THRESHOLD)
                  if "refined" in probs else before)
@@ -102,7 +106,9 @@ class Evaluator(nn.Module):
         sil_iou = per_sample_iou(probs["silhouette"], batch["silhouette"], [self.silhouette_iou.threshold])[:, 0]
         rows = {"model_index": batch["model_index"], "view": batch["view"], "category": batch["category"],
                 "iou_before": before, "iou_after": after, "rotation_error_deg": rotation_error,
-                "silhouette_iou": sil_iou}
+                "silhouette_iou": sil_iou, "fscore": self._last_fscore}
+        if rows["fscore"] is None or len(rows["fscore"]) != len(before):
+            rows["fscore"] = torch.full_like(before, float("nan"))
         return {k: v.detach().to("cpu", PER_SAMPLE_COLUMNS[k]) for k, v in rows.items()}
 
     def summary(self, prefix: str = "") -> dict[str, float]:

@@ -303,6 +303,7 @@ class VoxelFScore(Metric):
         if self.validate_args:
             _check_probability_values(probs, target)
         f = fscore_per_sample(probs, target, self.thresholds, self.num_points, self.distance, self.seed)
+        self.last_per_sample = f  # (B, T) of this batch, for per-image rows (not a state: never synced)
         self.fscore_sum.index_add_(0, category.to(self.fscore_sum.device), f.to(self.fscore_sum.device))
         self.count += torch.bincount(category, minlength=self.num_categories).to(self.count.device)
 

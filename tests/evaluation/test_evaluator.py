@@ -73,3 +73,22 @@ def test_iou_blocks_do_not_change_with_fscore_and_validation_skips_it():
     only_v = Evaluator(CATS, THRESHOLDS)                                  # a coarse checkpoint: V only
     only_v.update({k: v for k, v in probs.items() if k != "refined"}, batch)
     assert "fscore_before" in only_v.results() and "fscore_after" not in only_v.results()
+
+
+def test_per_sample_rows_carry_the_fscore_at_0_4_of_the_model_output():
+    probs, batch = batch_and_probs()
+    batch = {**batch, "model_index": torch.arange(5), "view": torch.zeros(5, dtype=torch.long)}
+    thresholds = (0.3, 0.4)
+    for keys, output in ((("coarse", "refined", "silhouette", "pose"), "refined"),
+                         (("coarse", "silhouette", "pose"), "coarse")):   # refined model: V⁺; coarse: V
+        given = {k: probs[k] for k in keys}
+        evaluator = Evaluator(CATS, thresholds)
+        evaluator.update(given, batch)
+        rows = evaluator.per_sample(given, batch)
+        expected = fscore_per_sample(probs[output], batch["voxels"], thresholds)[:, 1].float()
+        torch.testing.assert_close(rows["fscore"], expected)
+        evaluator.update(given, batch, fscore=False)             # a batch not scored: NaN, never the last one's
+        assert torch.isnan(evaluator.per_sample(given, batch)["fscore"]).all()
+    off = Evaluator(CATS, thresholds, fscore=False)
+    off.update(probs, batch)
+    assert torch.isnan(off.per_sample(probs, batch)["fscore"]).all()
