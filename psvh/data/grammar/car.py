@@ -1,0 +1,194 @@
+"""Car families: sedan, hatchback, wagon, SUV, pickup, van, sports coupe, rounded compact.
+
+Raw frame (:mod:`psvh.data.grammar.primitives`): nose at +x, length about 1 along x, width along z, wheels on
+y = 0. Every family draws a :class:`Profile` (body and greenhouse key points, continuous) and hands it to
+:func:`assemble`, which builds the shared parts: a lofted upper body, a lower body cut around the wheels
+(arches), a glass greenhouse, four wheels with hubs, lights, mirrors and bumpers. Families differ in the
+profile and in their extras (a pickup's bed, a roof rack, a spoiler).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from psvh.data.grammar.primitives import Builder, box, loft, rounded_box, section, wheel
+
+
+@dataclass
+class Profile:
+    """Side profile of a car (raw units, x forward, y up); see :func:`assemble`."""
+
+    L: float            # overall length
+    W: float            # body width (z)
+    wr: float           # wheel radius
+    wb: float           # wheelbase as a fraction of L
+    belt: float         # belt-line height (top of the body)
+    hood: float         # hood height at the nose
+    deck: float         # rear deck height at the tail
+    roof: float         # roof height
+    a_base: float       # x of the windscreen base (fraction of L from the centre, + = forward)
+    a_top: float        # x of the roof's front edge
+    c_top: float        # x of the roof's rear edge
+    c_base: float       # x of the rear window's base
+    round: float        # cross-section roundness (2 = ellipse, 8 = box)
+    tumble: float       # greenhouse top width / body width
+    clearance: float    # body bottom height / wheel radius
+
+
+def assemble(b: Builder, rng: np.random.Generator, p: Profile) -> None:
+    """Body, greenhouse, wheels and trim of profile ``p``."""
+    L, W, hw = p.L, p.W, p.W / 2
+    xf, xr = L / 2, -L / 2
+    ax = p.wb * L / 2                                   # axle x positions ±ax
+    y0 = p.wr * p.clearance                             # body bottom
+    ymid = p.wr * rng.uniform(0.95, 1.25)               # bottom of the upper body (top of the arches)
+    nose = rng.uniform(0.03, 0.09) * L
+    tail = rng.uniform(0.02, 0.07) * L
+    up = [section(xf, ymid + (p.hood - ymid) * 0.2, p.hood, hw * 0.92, roundness=p.round, n=10),
+          section(xf - nose, ymid, p.hood + (p.belt - p.hood) * 0.25, hw, roundness=p.round, n=10),
+          section(p.a_base * L, ymid, p.belt, hw, roundness=p.round, n=10),
+          section(xr + tail, ymid, p.deck, hw, roundness=p.round, n=10),
+          section(xr, ymid + (p.deck - ymid) * 0.25, p.deck - (p.deck - ymid) * 0.1, hw * 0.94, roundness=p.round, n=10)]
+    b.add(loft(up), "body", "paint", "body")
+    gap = p.wr * 1.12                                   # arch half-length around each axle
+    lower = {"front": (ax + gap, xf - nose * 0.4), "sill": (-ax + gap, ax - gap), "rear": (xr + tail * 0.4, -ax - gap)}
+    for name, (x0, x1) in lower.items():
+        if x1 - x0 > 0.01:
+            top = ymid + 0.01
+            b.add(rounded_box([(x0 + x1) / 2, (y0 + top) / 2, 0], [x1 - x0, top - y0, W * 0.98], 0.02),
+                  f"lower_{name}", "paint", "body")
+    tw = hw * p.tumble
+    green = [section(p.a_base * L, p.belt - 0.01, p.belt + 0.01, hw * 0.96, roundness=p.round, n=8),
+             section(p.a_top * L, p.roof - 0.02, p.roof, tw, roundness=p.round, n=8),
+             section(p.c_top * L, p.roof - 0.02, p.roof, tw, roundness=p.round, n=8),
+             section(p.c_base * L, p.belt - 0.01, p.belt + 0.01, hw * 0.96, roundness=p.round, n=8)]
+    b.add(loft(green), "greenhouse", "glass", "glass")
+    ww = rng.uniform(0.045, 0.075)
+    for sx in (-1, 1):
+        for sz in (-1, 1):
+            tyre, hub = wheel([sx * ax, p.wr, sz * (hw - ww / 2 + 0.012)], p.wr, ww)
+            b.add(tyre, f"tyre{sx:+d}{sz:+d}", "rubber", "tyres")
+            b.add(hub, f"hub{sx:+d}{sz:+d}", "chrome" if rng.random() < 0.5 else "metal", "hubs")
+    for sz in (-1, 1):
+        b.add(box([xf - 0.004, p.hood - 0.02, sz * hw * 0.7], [0.012, 0.025, hw * 0.35]), f"headlight{sz:+d}", "glass", "lights")
+        b.add(box([xr + 0.004, p.deck - 0.03, sz * hw * 0.75], [0.012, 0.025, hw * 0.3]), f"taillight{sz:+d}", "plastic", "lights")
+        b.add(box([p.a_base * L - 0.02, p.belt + 0.02, sz * (hw + 0.015)], [0.03, 0.025, 0.03]), f"mirror{sz:+d}", "paint", "body")
+    if rng.random() < 0.6:
+        for name, x in (("bumper_front", xf + 0.004), ("bumper_rear", xr - 0.004)):
+            b.add(rounded_box([x, y0 + 0.035, 0], [0.03, 0.04, W * 0.96], 0.012), name, "plastic", "trim")
+
+
+def _base(rng, L, W, wr, belt, roof, **kw) -> Profile:
+    d = dict(L=L, W=W, wr=wr, wb=rng.uniform(0.56, 0.66), belt=belt, roof=roof, round=rng.uniform(2.6, 7.0),
+             tumble=rng.uniform(0.72, 0.9), clearance=rng.uniform(0.35, 0.7))
+    d.update(kw)
+    return Profile(**d)
+
+
+def sedan(b: Builder, rng: np.random.Generator) -> None:
+    belt = rng.uniform(0.2, 0.26)
+    assemble(b, rng, _base(rng, 1.0, rng.uniform(0.36, 0.44), rng.uniform(0.065, 0.085), belt,
+                           belt + rng.uniform(0.1, 0.15), hood=belt - rng.uniform(0.02, 0.06),
+                           deck=belt - rng.uniform(0.0, 0.04), a_base=rng.uniform(0.1, 0.2),
+                           a_top=rng.uniform(-0.02, 0.06), c_top=rng.uniform(-0.22, -0.12),
+                           c_base=rng.uniform(-0.36, -0.28)))
+
+
+def hatchback(b: Builder, rng: np.random.Generator) -> None:
+    belt = rng.uniform(0.21, 0.27)
+    assemble(b, rng, _base(rng, rng.uniform(0.8, 0.95), rng.uniform(0.36, 0.44), rng.uniform(0.065, 0.085), belt,
+                           belt + rng.uniform(0.12, 0.17), hood=belt - rng.uniform(0.02, 0.06), deck=belt,
+                           a_base=rng.uniform(0.08, 0.18), a_top=rng.uniform(-0.04, 0.05),
+                           c_top=rng.uniform(-0.38, -0.3), c_base=rng.uniform(-0.47, -0.42)))
+
+
+def wagon(b: Builder, rng: np.random.Generator) -> None:
+    belt = rng.uniform(0.2, 0.25)
+    assemble(b, rng, _base(rng, rng.uniform(1.0, 1.1), rng.uniform(0.36, 0.43), rng.uniform(0.065, 0.085), belt,
+                           belt + rng.uniform(0.11, 0.15), hood=belt - rng.uniform(0.02, 0.06), deck=belt,
+                           a_base=rng.uniform(0.12, 0.2), a_top=rng.uniform(-0.02, 0.06),
+                           c_top=rng.uniform(-0.47, -0.42), c_base=rng.uniform(-0.52, -0.48)))
+    if rng.random() < 0.5:
+        _roof_rails(b, rng, -0.3, 0.0, belt + 0.13)
+
+
+def suv(b: Builder, rng: np.random.Generator) -> None:
+    wr = rng.uniform(0.085, 0.11)
+    belt = rng.uniform(0.28, 0.36)
+    assemble(b, rng, _base(rng, rng.uniform(0.9, 1.05), rng.uniform(0.4, 0.47), wr, belt,
+                           belt + rng.uniform(0.13, 0.19), hood=belt - rng.uniform(0.0, 0.04), deck=belt,
+                           a_base=rng.uniform(0.14, 0.24), a_top=rng.uniform(0.0, 0.1),
+                           c_top=rng.uniform(-0.47, -0.4), c_base=rng.uniform(-0.5, -0.44),
+                           round=rng.uniform(4.5, 9.0), clearance=rng.uniform(0.7, 1.0)))
+    if rng.random() < 0.6:
+        _roof_rails(b, rng, -0.35, 0.05, belt + 0.15)
+
+
+def pickup(b: Builder, rng: np.random.Generator) -> None:
+    wr = rng.uniform(0.08, 0.105)
+    belt = rng.uniform(0.27, 0.34)
+    L, W = rng.uniform(1.05, 1.2), rng.uniform(0.4, 0.46)
+    cab_rear = rng.uniform(-0.12, -0.02)
+    p = _base(rng, L, W, wr, belt, belt + rng.uniform(0.12, 0.17), hood=belt - rng.uniform(0.0, 0.04),
+              deck=belt, a_base=rng.uniform(0.14, 0.22), a_top=rng.uniform(0.04, 0.1), c_top=cab_rear + 0.01,
+              c_base=cab_rear, round=rng.uniform(5.0, 9.0), clearance=rng.uniform(0.7, 1.0))
+    assemble(b, rng, p)
+    wall, wh = rng.uniform(0.012, 0.02), rng.uniform(0.04, 0.08)     # bed walls above the belt line
+    x0, x1 = -L / 2, cab_rear * L - 0.01
+    for s in (-1, 1):
+        b.add(box([(x0 + x1) / 2, belt + wh / 2, s * (W / 2 - wall / 2)], [x1 - x0, wh, wall]), f"bedwall{s:+d}", "paint", "body")
+    b.add(box([x0 + wall / 2, belt + wh / 2, 0], [wall, wh, W]), "tailgate", "paint", "body")
+
+
+def van(b: Builder, rng: np.random.Generator) -> None:
+    belt = rng.uniform(0.26, 0.32)
+    assemble(b, rng, _base(rng, rng.uniform(0.95, 1.1), rng.uniform(0.4, 0.46), rng.uniform(0.07, 0.09), belt,
+                           belt + rng.uniform(0.2, 0.28), hood=belt - rng.uniform(0.02, 0.08), deck=belt,
+                           a_base=rng.uniform(0.32, 0.42), a_top=rng.uniform(0.18, 0.28),
+                           c_top=rng.uniform(-0.5, -0.46), c_base=rng.uniform(-0.5, -0.47),
+                           round=rng.uniform(5.0, 9.0), tumble=rng.uniform(0.85, 0.95)))
+
+
+def coupe(b: Builder, rng: np.random.Generator) -> None:
+    belt = rng.uniform(0.15, 0.2)
+    assemble(b, rng, _base(rng, 1.0, rng.uniform(0.4, 0.47), rng.uniform(0.065, 0.085), belt,
+                           belt + rng.uniform(0.07, 0.11), hood=belt - rng.uniform(0.03, 0.06),
+                           deck=belt - rng.uniform(0.0, 0.02), a_base=rng.uniform(0.05, 0.16),
+                           a_top=rng.uniform(-0.1, -0.02), c_top=rng.uniform(-0.25, -0.15),
+                           c_base=rng.uniform(-0.45, -0.32), round=rng.uniform(2.4, 5.0),
+                           clearance=rng.uniform(0.25, 0.45)))
+    if rng.random() < 0.6:
+        sy = belt + rng.uniform(0.03, 0.06)
+        b.add(box([-0.47, sy, 0], [0.07, 0.012, 0.38]), "spoiler", "paint", "trim")
+        for s in (-1, 1):
+            b.add(box([-0.47, (belt + sy) / 2, s * 0.12], [0.02, sy - belt + 0.01, 0.012]), f"spoiler_post{s:+d}", "paint", "trim")
+
+
+def compact(b: Builder, rng: np.random.Generator) -> None:
+    """Rounded small car (beetle / city car): short, tall, elliptical sections, a domed roof."""
+    belt = rng.uniform(0.2, 0.25)
+    c_top = rng.uniform(-0.3, -0.12)
+    assemble(b, rng, _base(rng, rng.uniform(0.7, 0.85), rng.uniform(0.36, 0.42), rng.uniform(0.065, 0.085), belt,
+                           belt + rng.uniform(0.12, 0.17), hood=belt - rng.uniform(0.03, 0.08),
+                           deck=belt - rng.uniform(0.02, 0.08), a_base=rng.uniform(0.1, 0.22),
+                           a_top=rng.uniform(-0.05, 0.08), c_top=c_top, c_base=rng.uniform(-0.48, c_top - 0.08),
+                           round=rng.uniform(2.0, 3.0), tumble=rng.uniform(0.6, 0.8)))
+
+
+def _roof_rails(b: Builder, rng, x0: float, x1: float, y: float) -> None:
+    for s in (-1, 1):
+        b.add(box([(x0 + x1) / 2, y + 0.012, s * 0.13], [x1 - x0, 0.012, 0.012]), f"rail{s:+d}", "metal", "trim")
+
+
+FAMILIES = {  # name: (family function, weight)
+    "sedan": (sedan, 1.5),
+    "hatchback": (hatchback, 1.0),
+    "wagon": (wagon, 0.6),
+    "suv": (suv, 1.2),
+    "pickup": (pickup, 0.8),
+    "van": (van, 0.6),
+    "coupe": (coupe, 1.0),
+    "compact": (compact, 0.6),
+}
