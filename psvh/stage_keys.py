@@ -13,6 +13,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from psvh.config import upstream_of
 from psvh.data.augment import augment_enabled
+from psvh.data.version import DEFAULT_VERSION
 
 # What the train loader feeds beyond cfg.data, so a change there never reuses old checkpoints. 2: augmentation
 # varies per epoch (EpochShuffleSampler), train and test background photos are disjoint pools.
@@ -36,6 +37,9 @@ def _data_identity(cfg: DictConfig) -> dict:
     for k in ("synsets", "split_file"):  # unset (the default): left out
         if data.get(k) is None:
             data.pop(k, None)
+    generate = data.get("generate")
+    if isinstance(generate, dict) and generate.get("version") == DEFAULT_VERSION:  # as before versions existed
+        generate.pop("version")
     if "augment" in data and not augment_enabled(data["augment"]):  # all off (the default): as before it existed
         data.pop("augment")
     data["training_data_version"] = TRAINING_DATA_VERSION

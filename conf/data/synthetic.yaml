@@ -4,4 +4,5 @@ defaults:
   - layout/r2n2@_here_   # loader, crop shift, backgrounds, splits: conf/data/layout/r2n2.yaml
   - augment: none        # training-image augmentation, all off: conf/data/augment/ (data/augment=sim_to_real)
   - _self_
-root: ${paths.cache_dir}/synthetic-n${data.generate.models_per_category}-seed${data.generate.seed}
+# version 1: synthetic-n100-seed0 (as before versions existed); version 2: synthetic-v2-n100-seed0
+root: ${paths.cache_dir}/synthetic${psvh_generator_tag:${data.generate.version}}-n${data.generate.models_per_category}-seed${data.generate.seed}

@@ -3,11 +3,16 @@
 ::
 
     python -m psvh.data.generate --root DIR --models-per-category 8 --seed 0 [--workers K]
-                                 [--categories car,airplane,chair,couch] [--views 24]
+                                 [--categories car,airplane,chair,couch] [--views 24] [--version 1]
 
 writes, per model, ``ROOT/ShapeNetRendering/<synset>/<id>/rendering/{00..23.png, rendering_metadata.txt,
 renderings.txt}`` and ``ROOT/ShapeNetVox32/<synset>/<id>/model.binvox``, then ``ROOT/split.json`` (3D-R2N2
-protocol) and ``ROOT/dataset.json`` (generator parameters).
+protocol) and ``ROOT/dataset.json`` (generator parameters, ``version`` among them).
+
+* **Versioned** (``data.generate.version``, :data:`VERSIONS`): 1 (the default) renders flat colours under one
+  light, byte-identical to the generator before versions existed; 2 renders materials, textures, specular
+  highlights, three lights and smooth normals (:mod:`psvh.data.materials`) on the shapes of
+  :func:`psvh.data.shapes.generate_shape` ``(version=2)``. A tree holds one version (``dataset.json``).
 
 * **Deterministic**: every model draws from its own ``SeedSequence((seed, synset, index))`` and PNGs are
   encoded by Pillow without metadata, so the files are byte-identical for a given seed whatever ``workers``.
@@ -33,14 +38,15 @@ import numpy as np
 from PIL import Image
 from tqdm import tqdm
 
+from psvh.data import materials
 from psvh.data.binvox import write_binvox
 from psvh.data.render import random_light, render_views
 from psvh.data.shapes import CATEGORIES, SYNSET_TO_NAME, generate_shape
 from psvh.data.split import split_ids
+from psvh.data.version import VERSIONS, check_version
 from psvh.data.voxelize import voxelize
 from psvh.io import atomic_write_text
 
-VERSION = "1"
 N_VIEWS = 24
 IMAGE_SIZE = 137
 TMP_DIR = ".psvh_tmp"
@@ -72,14 +78,27 @@ def png_bytes(rgba: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
-def build_model(synset: str, index: int, seed: int, views: int = N_VIEWS, image_size: int = IMAGE_SIZE):
-    """Generate one model in memory: (shape, view list, images (V, H, W, 4) uint8, (occupancy, translate, scale))."""
-    ss_shape, ss_views, ss_light = np.random.SeedSequence([int(seed), int(synset), int(index)]).spawn(3)
-    shape = generate_shape(synset, np.random.default_rng(ss_shape))
+def build_model(synset: str, index: int, seed: int, views: int = N_VIEWS, image_size: int = IMAGE_SIZE,
+                version: int = 1):
+    """Generate one model in memory: (shape, view list, images (V, H, W, 4) uint8, (occupancy, translate, scale)).
+
+    Streams of ``SeedSequence((seed, synset, index))``: shape, views, lights, and for version 2 a fourth for the
+    materials (``spawn(4)``'s first three children are ``spawn(3)``'s, so version 2's shape and cameras are drawn
+    as version 1's).
+    """
+    version = check_version(version)
+    streams = np.random.SeedSequence([int(seed), int(synset), int(index)]).spawn(3 if version == 1 else 4)
+    ss_shape, ss_views, ss_light = streams[:3]
+    shape = generate_shape(synset, np.random.default_rng(ss_shape), version=version)
     cams = sample_views(np.random.default_rng(ss_views), views)
     lrng = np.random.default_rng(ss_light)
-    lights = [random_light(lrng, az, el) for az, el, _ in cams]
-    images = render_views(shape.parts, shape.colors, cams, image_size=image_size, lights=lights)
+    if version == 1:
+        lights = [random_light(lrng, az, el) for az, el, _ in cams]
+        images = render_views(shape.parts, shape.colors, cams, image_size=image_size, lights=lights)
+    else:
+        lights = [materials.random_lights(lrng, az, el) for az, el, _ in cams]
+        look = materials.appearance_for(shape, synset, np.random.default_rng(streams[3]))
+        images = render_views(shape.parts, None, cams, image_size=image_size, lights=lights, appearance=look)
     return shape, cams, images, voxelize(shape.parts)
 
 
@@ -93,13 +112,13 @@ def is_complete(root: Path, synset: str, mid: str) -> bool:
 
 
 def write_model(root: str | os.PathLike, synset: str, index: int, seed: int, views: int = N_VIEWS,
-                image_size: int = IMAGE_SIZE) -> str:
+                image_size: int = IMAGE_SIZE, version: int = 1) -> str:
     """Build and write one model unless it is already complete; return its id."""
     root = Path(root)
     mid = model_id(seed, synset, index)
     if is_complete(root, synset, mid):
         return mid
-    _, cams, images, (occ, translate, scale) = build_model(synset, index, seed, views, image_size)
+    _, cams, images, (occ, translate, scale) = build_model(synset, index, seed, views, image_size, version)
     write_model_files(root, synset, mid, cams, images, occ, translate, scale)
     return mid
 
@@ -163,19 +182,21 @@ def render_worker_context():
 
 def generate_dataset(root: str | os.PathLike, models_per_category: int, seed: int = 0, workers: int = 1,
                      categories=None, progress: bool = True, views: int = N_VIEWS,
-                     image_size: int = IMAGE_SIZE) -> Path:
+                     image_size: int = IMAGE_SIZE, version: int = 1) -> Path:
     """Generate (or finish) the synthetic dataset under ``root``; return ``root`` as a Path.
 
     categories: names ("car") or synsets ("02958343"), a list or a comma-separated string; None = all four.
     workers: processes (1 = in this process). Output bytes do not depend on it.
+    version: the generator version, one of :data:`VERSIONS` (``data.generate.version``).
     """
+    version = check_version(version)
     if models_per_category < 1:
         raise ValueError(f"models_per_category must be >= 1, got {models_per_category}")
     if views < 1:
         raise ValueError(f"views must be >= 1, got {views}")
     root = Path(root)
     synsets = _resolve_categories(categories)
-    params = {"generator": "psvh.data.generate", "version": VERSION, "seed": int(seed),
+    params = {"generator": "psvh.data.generate", "version": str(version), "seed": int(seed),
               "models_per_category": int(models_per_category), "views": int(views), "image_size": int(image_size),
               "categories": {SYNSET_TO_NAME[s]: s for s in synsets}}
     root.mkdir(parents=True, exist_ok=True)
@@ -196,11 +217,11 @@ def generate_dataset(root: str | os.PathLike, models_per_category: int, seed: in
     workers = max(1, min(int(workers), len(tasks)))
     if workers == 1:
         for s, i in tasks:
-            ids[s].append(write_model(root, s, i, seed, views, image_size))
+            ids[s].append(write_model(root, s, i, seed, views, image_size, version))
             bar.update()
     else:
         with ProcessPoolExecutor(max_workers=workers, mp_context=render_worker_context()) as pool:
-            futures = {pool.submit(write_model, root, s, i, seed, views, image_size): s for s, i in tasks}
+            futures = {pool.submit(write_model, root, s, i, seed, views, image_size, version): s for s, i in tasks}
             for fut in as_completed(futures):
                 ids[futures[fut]].append(fut.result())
                 bar.update()
@@ -227,10 +248,13 @@ def main(argv: list[str] | None = None) -> Path:
     p.add_argument("--categories", default=None,
                    help=f"comma-separated names or synsets (default: all of {','.join(CATEGORIES)})")
     p.add_argument("--views", type=int, default=N_VIEWS, help="renderings per model (R2N2: 24)")
+    p.add_argument("--version", type=int, default=1, choices=VERSIONS,
+                   help="generator version: 1 flat colours (default), 2 materials and soft shading")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     a = p.parse_args(argv)
     return generate_dataset(a.root, a.models_per_category, seed=a.seed, workers=a.workers,
-                            categories=a.categories, progress=not a.no_progress, views=a.views)
+                            categories=a.categories, progress=not a.no_progress, views=a.views,
+                            version=a.version)
 
 
 if __name__ == "__main__":

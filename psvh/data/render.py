@@ -1,4 +1,6 @@
-"""Ray-cast renderer for R2N2-style views: 137×137 RGBA, transparent background, Lambertian shading.
+"""Ray-cast renderer for R2N2-style views: 137×137 RGBA, transparent background; Lambertian shading of flat
+colours (generator version 1) or, given an ``appearance``, the materials of :mod:`psvh.data.materials`
+(version 2). Geometry (which triangle each ray hits, hence alpha) does not depend on the appearance.
 
 Camera: the R2N2 camera of :mod:`psvh.geometry` (SPEC §6), the one definition the hull, poses and previews
 use. For a metadata line ``azimuth elevation 0 distance_ratio 25`` (degrees) :func:`psvh.geometry.r2n2_camera`
@@ -104,7 +106,7 @@ def random_light(rng: np.random.Generator, azimuth: float, elevation: float) -> 
 
 def render_views(parts_or_mesh, colors, views: Sequence[tuple[float, float, float]], image_size: int = 137,
                  lights: Sequence[dict] | None = None, rng: np.random.Generator | None = None,
-                 supersample: int = 2) -> np.ndarray:
+                 supersample: int = 2, appearance=None) -> np.ndarray:
     """Render several views of one object.
 
     parts_or_mesh: a ``trimesh.Trimesh`` or a list of them (parts; any triangle meshes).
@@ -112,19 +114,62 @@ def render_views(parts_or_mesh, colors, views: Sequence[tuple[float, float, floa
     views: (azimuth, elevation, distance_ratio) per view, degrees.
     lights: one dict per view (``direction`` (3,) towards the light, ``ambient``, ``diffuse``); when None they
         are drawn from ``rng`` (default: a fixed light from the camera side).
+    appearance: a :class:`psvh.data.materials.Appearance` (one material per part; ``colors`` is then unused):
+        version 2's shading, ``lights`` being :func:`psvh.data.materials.random_lights` dicts (None: drawn
+        from ``rng``, else :func:`psvh.data.materials.default_lights`). None: version 1's flat shading.
     Returns uint8 (V, H, W, 4) RGBA; background alpha 0, object alpha 255, anti-aliased edges.
     """
     mesh, face_color = _as_mesh(parts_or_mesh, colors)
     V, S = len(views), int(image_size)
+    if appearance is not None:
+        return _render_v2(parts_or_mesh, mesh, views, S, lights, rng, supersample, appearance)
     if lights is None:
         if rng is not None:
             lights = [random_light(rng, az, el) for az, el, _ in views]
         else:
             lights = [{"direction": _default_dir(az, el), "ambient": 0.3, "diffuse": 0.7} for az, el, _ in views]
-    normals = mesh.face_normals
+    return _render(mesh, views, S, supersample, _flat_shader(mesh.face_normals, face_color, lights))
+
+
+def _flat_shader(normals: np.ndarray, face_color: np.ndarray, lights: Sequence[dict]):
+    """Version 1's shading: per-face colour × (ambient + diffuse × Lambert) of one directional light."""
     light_dir = np.array([np.asarray(li["direction"], float) / np.linalg.norm(li["direction"]) for li in lights])
     light_amb = np.array([float(li["ambient"]) for li in lights])
     light_dif = np.array([float(li["diffuse"]) for li in lights])
+
+    def shade(tri_idx, ray_dirs, view_idx):
+        hit = tri_idx >= 0
+        out = np.zeros((len(tri_idx), 3))
+        n = normals[tri_idx[hit]]
+        d = ray_dirs[hit]
+        n = np.where((np.einsum("ij,ij->i", n, d) > 0)[:, None], -n, n)  # two-sided: face the camera
+        vh = view_idx[hit]
+        lam = np.clip(np.einsum("ij,ij->i", n, light_dir[vh]), 0, None)
+        out[hit] = face_color[tri_idx[hit]] * (light_amb[vh] + light_dif[vh] * lam)[:, None]
+        return np.clip(out, 0, 1), hit
+
+    return shade
+
+
+def _render_v2(parts_or_mesh, mesh, views, S, lights, rng, supersample, appearance) -> np.ndarray:
+    """Version 2: :class:`psvh.data.materials.Shader` of ``appearance`` on the same ray casting."""
+    from psvh.data import materials
+
+    parts = [parts_or_mesh] if isinstance(parts_or_mesh, trimesh.Trimesh) else list(parts_or_mesh)
+    if len(appearance.materials) != len(parts):
+        raise ValueError(f"appearance has {len(appearance.materials)} materials for {len(parts)} parts")
+    if lights is None:
+        lights = [materials.random_lights(rng, az, el) if rng is not None else materials.default_lights(az, el)
+                  for az, el, _ in views]
+    face_part = np.repeat(np.arange(len(parts)), [len(p.faces) for p in parts])
+    centers = _cameras(views, S)[2]
+    return _render(mesh, views, S, supersample, materials.Shader(mesh, face_part, appearance, lights, centers))
+
+
+def _render(mesh: trimesh.Trimesh, views, S: int, supersample: int, shade) -> np.ndarray:
+    """Cast the rays of every view and shade the hits: ``shade(tri (N,), dirs (N, 3), view (N,))`` gives
+    RGB (N, 3) in [0, 1] and the hit mask (N,)."""
+    V = len(views)
     intersector = mesh.ray  # embree when available; cached on the mesh
 
     rots, trans, centers, K = _cameras(views, S)   # (V, 3, 3), (V, 3), (V, 3), (3, 3)
@@ -144,17 +189,6 @@ def render_views(parts_or_mesh, colors, views: Sequence[tuple[float, float, floa
     origins = centers[pix_v]
     tri = np.full((V, S, S), -1, np.int64)
     tri[pix_v, pix_r, pix_c] = intersector.intersects_first(origins, dirs)
-
-    def shade(tri_idx, ray_dirs, view_idx):
-        hit = tri_idx >= 0
-        out = np.zeros((len(tri_idx), 3))
-        n = normals[tri_idx[hit]]
-        d = ray_dirs[hit]
-        n = np.where((np.einsum("ij,ij->i", n, d) > 0)[:, None], -n, n)  # two-sided: face the camera
-        vh = view_idx[hit]
-        lam = np.clip(np.einsum("ij,ij->i", n, light_dir[vh]), 0, None)
-        out[hit] = face_color[tri_idx[hit]] * (light_amb[vh] + light_dif[vh] * lam)[:, None]
-        return np.clip(out, 0, 1), hit
 
     rgb = np.zeros((V, S, S, 3))
     alpha = np.zeros((V, S, S))

@@ -19,6 +19,7 @@ embedded world whose training carries over to real renderings), so it is kept wh
 
 from __future__ import annotations
 
+import importlib.util
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,11 +45,18 @@ class Shape:
     parts: watertight meshes in the normalised world frame (+y up, front +x, bbox centre 0, bbox diagonal 1).
     colors: float array (P, 3), linear RGB in [0, 1], one row per part.
     names: part labels (for debugging and tests), one per part.
+    materials: one material name per part (:data:`psvh.data.materials.MATERIALS`: paint, metal, chrome, wood,
+        fabric, leather, plastic, rubber, glass) for generator version 2; None = derived from ``names``
+        (:func:`psvh.data.materials.materials_from_names`). Version 1 ignores it.
+    groups: colour group per part (parts of a group share a colour) for version 2; None = derived from
+        ``names`` like ``materials``.
     """
 
     parts: list[trimesh.Trimesh]
     colors: np.ndarray
     names: list[str]
+    materials: list[str] | None = None
+    groups: list[str] | None = None
 
     def mesh(self) -> trimesh.Trimesh:
         """All parts concatenated into one mesh (for rendering only; overlaps are not resolved)."""
@@ -442,13 +450,22 @@ def _couch(rng: np.random.Generator) -> Shape:
 _GENERATORS = {"chair": _chair, "airplane": _airplane, "car": _car, "couch": _couch}
 
 
-def generate_shape(synset: str, rng: np.random.Generator) -> Shape:
+def generate_shape(synset: str, rng: np.random.Generator, version: int = 1) -> Shape:
     """Generate one normalised object of category ``synset`` (synset id like "03001627" or a name like "chair").
 
+    version: the generator version (:data:`psvh.data.generate.VERSIONS`). 1: the grammar of this module.
+        2: ``psvh.data.grammar.generate_shape_v2(synset, rng)`` where that package exists, else this module's
+        grammar with ``materials`` and ``groups`` left None (the renderer derives them from the part names).
     Deterministic given the state of ``rng``.
     """
     name = SYNSET_TO_NAME.get(synset, synset)
     if name not in _GENERATORS:
         raise ValueError(f"unknown category {synset!r}; expected one of {sorted(CATEGORIES)} "
                          f"or synsets {sorted(CATEGORIES.values())}")
+    if version not in (1, 2):
+        raise ValueError(f"generate_shape: version must be one of [1, 2], got {version!r}")
+    if version == 2 and importlib.util.find_spec("psvh.data.grammar") is not None:
+        from psvh.data.grammar import generate_shape_v2   # (an error inside the package is raised, not hidden)
+
+        return generate_shape_v2(CATEGORIES[name], rng)
     return _GENERATORS[name](rng)

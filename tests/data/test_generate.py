@@ -77,6 +77,23 @@ def test_metadata_format_like_real_files():
     assert pattern.match(text.strip())
 
 
+V1_PIXELS_SHA256 = "7cdcc371a86257248268820de721d198037b377389a615a9bc45d1a488173ad8"
+"""Pixels and text files of the ``clean`` tree (seed 3, one model per category, 3 views), generator version 1 as
+it was before versions existed (commit 4ac7b7c): version 1 must stay byte-identical."""
+
+
+def test_version_1_unchanged(clean):
+    import hashlib
+
+    h = hashlib.sha256()
+    for p in sorted(clean.rglob("*")):
+        if p.is_file():
+            h.update(str(p.relative_to(clean)).encode())
+            h.update(np.asarray(Image.open(p)).tobytes() if p.suffix == ".png" else p.read_bytes())
+    assert h.hexdigest() == V1_PIXELS_SHA256
+    assert json.loads((clean / "dataset.json").read_text())["version"] == "1"
+
+
 def test_byte_identical_across_runs_and_workers(clean, tmp_path):
     generate_dataset(tmp_path, 1, seed=3, workers=2, progress=False, views=VIEWS)
     assert _files(tmp_path) == _files(clean)

@@ -11,6 +11,10 @@ generate:               # the generator's settings (psvh.data.generate), used wh
   models_per_category: 100
   seed: ${seed}
   workers: 2
+  # 1: flat colours, one light (the default, until version 2's effect on Table 1 and sim-to-real is measured);
+  # 2: ShapeNet-like materials (paint, wood, fabric, chrome, glass, ...), textures, specular highlights, three
+  # lights, smooth normals (psvh.data.materials); its tree is synthetic-v2-n<N>-seed<S>. data.generate.version=2
+  version: 1
 batch_size: ${training.batch_size}   # one optimiser step, all ranks together (training=paper: 24)
 eval_batch_size: 64
 # auto: 0 (in-process; items are cheap slices of the cache) on machines with <= 4 CPU cores such as a 2-core
