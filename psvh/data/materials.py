@@ -248,7 +248,7 @@ def random_lights(rng: np.random.Generator, azimuth: float, elevation: float) ->
     rim = -0.5 * cam + WORLD_UP * rng.uniform(1.6, 2.4)   # top/rim: steep, so flat roofs do not mirror it
     wb = 1 + rng.normal(0, 0.015, 3)
     return {"lights": [(key, rng.uniform(0.62, 0.75)), (fill, rng.uniform(0.2, 0.3)), (rim, rng.uniform(0.2, 0.3))],
-            "ambient": float(rng.uniform(0.34, 0.42)), "exposure": float(rng.uniform(0.94, 1.06)),
+            "ambient": float(rng.uniform(0.4, 0.5)), "exposure": float(rng.uniform(0.94, 1.06)),
             "white_balance": wb / wb.mean()}
 
 
@@ -258,7 +258,7 @@ def default_lights(azimuth: float, elevation: float) -> dict:
     side = np.cross(WORLD_UP, cam)
     side /= np.linalg.norm(side)
     return {"lights": [(cam + 0.8 * WORLD_UP + 0.4 * side, 0.7), (cam - side, 0.25), (-0.5 * cam + 2 * WORLD_UP, 0.25)],
-            "ambient": 0.38, "exposure": 1.0, "white_balance": np.ones(3)}
+            "ambient": 0.45, "exposure": 1.0, "white_balance": np.ones(3)}
 
 
 # --------------------------------------------------------------------------------------------- normals
@@ -310,7 +310,7 @@ def texture(kind: str | None, q: np.ndarray) -> np.ndarray:
         rings = (0.5 + 0.5 * np.sin(2 * np.pi * r)) ** 3
         return 1.04 - 0.2 * rings - 0.05 * _noise(q * [0.05, 1, 1], 60.0) / 2
     if kind == "fabric":   # weave finer than a pixel (grain, no moiré) plus a low-frequency mottle
-        return 1 + 0.03 * _noise(q, 90.0) / 2 + 0.035 * _noise(q, 4.0)
+        return 1 + 0.015 * _noise(q, 90.0) / 2 + 0.035 * _noise(q, 4.0)
     if kind == "brushed":  # streaks along axis 0: variation across it only
         return 1 + 0.05 * _noise(q * [0.0, 1, 1], 80.0) / 2
     if kind == "leather":
