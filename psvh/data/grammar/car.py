@@ -1,4 +1,4 @@
-"""Car families: sedan, hatchback, wagon, SUV, pickup, van, sports coupe, rounded compact.
+"""Car families: sedan, hatchback, wagon, SUV, pickup, van, sports coupe, rounded compact, jeep, open-wheel racer.
 
 Raw frame (:mod:`psvh.data.grammar.primitives`): nose at +x, length about 1 along x, width along z, wheels on
 y = 0. Every family draws a :class:`Profile` (body and greenhouse key points, continuous) and hands it to
@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from psvh.data.grammar.primitives import Builder, box, loft, rounded_box, section, wheel
+from psvh.data.grammar.primitives import Builder, ball, box, loft, rod, rounded_box, section, wheel
 
 
 @dataclass
@@ -37,8 +37,8 @@ class Profile:
     clearance: float    # body bottom height / wheel radius
 
 
-def assemble(b: Builder, rng: np.random.Generator, p: Profile) -> None:
-    """Body, greenhouse, wheels and trim of profile ``p``."""
+def assemble(b: Builder, rng: np.random.Generator, p: Profile) -> Profile:
+    """Body, greenhouse, wheels and trim of profile ``p``; returns ``p``."""
     L, W, hw = p.L, p.W, p.W / 2
     xf, xr = L / 2, -L / 2
     ax = p.wb * L / 2                                   # axle x positions ±ax
@@ -65,6 +65,8 @@ def assemble(b: Builder, rng: np.random.Generator, p: Profile) -> None:
              section(p.c_top * L, p.roof - 0.02, p.roof, tw, roundness=p.round, n=8),
              section(p.c_base * L, p.belt - 0.01, p.belt + 0.01, hw * 0.96, roundness=p.round, n=8)]
     b.add(loft(green), "greenhouse", "glass", "glass")
+    b.add(loft([section(x * L, p.roof - 0.012, p.roof + 0.004, tw * 1.02, roundness=p.round, n=8)
+                for x in (p.a_top - 0.02, p.c_top + 0.02)]), "roof", "paint", "body")
     ww = rng.uniform(0.045, 0.075)
     for sx in (-1, 1):
         for sz in (-1, 1):
@@ -78,12 +80,18 @@ def assemble(b: Builder, rng: np.random.Generator, p: Profile) -> None:
     if rng.random() < 0.6:
         for name, x in (("bumper_front", xf + 0.004), ("bumper_rear", xr - 0.004)):
             b.add(rounded_box([x, y0 + 0.035, 0], [0.03, 0.04, W * 0.96], 0.012), name, "plastic", "trim")
+    return p
 
 
 def _base(rng, L, W, wr, belt, roof, **kw) -> Profile:
     d = dict(L=L, W=W, wr=wr, wb=rng.uniform(0.56, 0.66), belt=belt, roof=roof, round=rng.uniform(2.6, 7.0),
              tumble=rng.uniform(0.72, 0.9), clearance=rng.uniform(0.35, 0.7))
     d.update(kw)
+    hs, ws = rng.uniform(0.85, 1.2), rng.uniform(0.88, 1.15)     # whole-car stretch: height, width
+    for k in ("belt", "hood", "deck", "roof", "wr"):
+        d[k] *= hs
+    d["W"] *= ws
+    d["wb"] *= rng.uniform(0.9, 1.08)
     return Profile(**d)
 
 
@@ -106,24 +114,24 @@ def hatchback(b: Builder, rng: np.random.Generator) -> None:
 
 def wagon(b: Builder, rng: np.random.Generator) -> None:
     belt = rng.uniform(0.2, 0.25)
-    assemble(b, rng, _base(rng, rng.uniform(1.0, 1.1), rng.uniform(0.36, 0.43), rng.uniform(0.065, 0.085), belt,
+    p = assemble(b, rng, _base(rng, rng.uniform(1.0, 1.1), rng.uniform(0.36, 0.43), rng.uniform(0.065, 0.085), belt,
                            belt + rng.uniform(0.11, 0.15), hood=belt - rng.uniform(0.02, 0.06), deck=belt,
                            a_base=rng.uniform(0.12, 0.2), a_top=rng.uniform(-0.02, 0.06),
                            c_top=rng.uniform(-0.47, -0.42), c_base=rng.uniform(-0.52, -0.48)))
     if rng.random() < 0.5:
-        _roof_rails(b, rng, -0.3, 0.0, belt + 0.13)
+        _roof_rails(b, p)
 
 
 def suv(b: Builder, rng: np.random.Generator) -> None:
     wr = rng.uniform(0.085, 0.11)
     belt = rng.uniform(0.28, 0.36)
-    assemble(b, rng, _base(rng, rng.uniform(0.9, 1.05), rng.uniform(0.4, 0.47), wr, belt,
+    p = assemble(b, rng, _base(rng, rng.uniform(0.9, 1.05), rng.uniform(0.4, 0.47), wr, belt,
                            belt + rng.uniform(0.13, 0.19), hood=belt - rng.uniform(0.0, 0.04), deck=belt,
                            a_base=rng.uniform(0.14, 0.24), a_top=rng.uniform(0.0, 0.1),
                            c_top=rng.uniform(-0.47, -0.4), c_base=rng.uniform(-0.5, -0.44),
                            round=rng.uniform(4.5, 9.0), clearance=rng.uniform(0.7, 1.0)))
     if rng.random() < 0.6:
-        _roof_rails(b, rng, -0.35, 0.05, belt + 0.15)
+        _roof_rails(b, p)
 
 
 def pickup(b: Builder, rng: np.random.Generator) -> None:
@@ -177,9 +185,51 @@ def compact(b: Builder, rng: np.random.Generator) -> None:
                            round=rng.uniform(2.0, 3.0), tumble=rng.uniform(0.6, 0.8)))
 
 
-def _roof_rails(b: Builder, rng, x0: float, x1: float, y: float) -> None:
+def jeep(b: Builder, rng: np.random.Generator) -> None:
+    """Boxy off-roader: upright windscreen, big wheels, high clearance, a spare wheel on the tailgate."""
+    belt, L = rng.uniform(0.28, 0.34), rng.uniform(0.75, 0.9)
+    a_base = rng.uniform(0.12, 0.22)
+    p = assemble(b, rng, _base(rng, L, rng.uniform(0.4, 0.47), rng.uniform(0.095, 0.12), belt,
+                               belt + rng.uniform(0.14, 0.2), hood=belt - rng.uniform(0.0, 0.03), deck=belt,
+                               a_base=a_base, a_top=a_base - rng.uniform(0.01, 0.05), c_top=rng.uniform(-0.47, -0.42),
+                               c_base=-0.48, round=rng.uniform(7.0, 10.0), clearance=rng.uniform(0.9, 1.2),
+                               tumble=rng.uniform(0.9, 0.98)))
+    ww = rng.uniform(0.05, 0.07)
+    xr = -p.L / 2
+    b.add(rod([xr, p.belt - 0.04, 0], [xr - ww, p.belt - 0.04, 0], p.wr * 0.95, n=14), "spare_tyre", "rubber", "tyres")
+
+
+def racer(b: Builder, rng: np.random.Generator) -> None:
+    """Open-wheel racing car: a narrow tub and nose, exposed wheels, front and rear wings, an airbox."""
+    wr, bw = rng.uniform(0.06, 0.08), rng.uniform(0.07, 0.1)             # wheel radius, tub half-width
+    track = rng.uniform(0.17, 0.21)                                      # wheel centre |z|
+    y0 = wr * rng.uniform(0.3, 0.5)
+    b.add(loft([section(0.5, y0 + 0.02, y0 + 0.05, 0.025, roundness=3, n=8),
+                section(0.12, y0, y0 + rng.uniform(0.09, 0.12), bw, roundness=3, n=10)]), "nose", "paint", "body")
+    top = y0 + rng.uniform(0.12, 0.16)
+    b.add(loft([section(0.12, y0, top - 0.03, bw, roundness=4, n=10), section(-0.12, y0, top, bw * 1.3, roundness=4, n=10),
+                section(-0.4, y0, y0 + 0.07, bw * 0.6, roundness=4, n=10)]), "tub", "paint", "body")
     for s in (-1, 1):
-        b.add(box([(x0 + x1) / 2, y + 0.012, s * 0.13], [x1 - x0, 0.012, 0.012]), f"rail{s:+d}", "metal", "trim")
+        b.add(rounded_box([-0.12, y0 + 0.04, s * bw * 1.5], [0.28, 0.08, bw * 0.9], 0.02), f"sidepod{s:+d}", "paint", "body")
+    b.add(ball([0.02, top + 0.01, 0], 0.035), "helmet", "plastic", "driver")
+    ww = rng.uniform(0.06, 0.08)
+    for sx, x in ((1, rng.uniform(0.28, 0.33)), (-1, rng.uniform(-0.34, -0.28))):
+        for sz in (-1, 1):
+            tyre, hub = wheel([x, wr, sz * track], wr, ww)
+            b.add(tyre, f"tyre{sx:+d}{sz:+d}", "rubber", "tyres")
+            b.add(hub, f"hub{sx:+d}{sz:+d}", "metal", "hubs")
+    b.add(box([0.45, y0 * 0.6, 0], [0.08, 0.012, 2 * track + ww]), "front_wing", "paint", "wings")
+    ry = top + rng.uniform(0.02, 0.08)
+    b.add(box([-0.46, ry, 0], [0.08, 0.015, 2 * track - ww]), "rear_wing", "paint", "wings")
+    for s in (-1, 1):
+        b.add(box([-0.46, (y0 + ry) / 2 + 0.02, s * (track - ww / 2)], [0.09, ry - y0, 0.01]), f"endplate{s:+d}", "paint", "wings")
+
+
+def _roof_rails(b: Builder, p: Profile) -> None:
+    x0, x1 = p.c_top * p.L + 0.03, p.a_top * p.L - 0.03
+    for s in (-1, 1):
+        b.add(box([(x0 + x1) / 2, p.roof + 0.012, s * p.W * p.tumble * 0.4], [x1 - x0, 0.014, 0.014]), f"rail{s:+d}",
+              "metal", "trim")
 
 
 FAMILIES = {  # name: (family function, weight)
@@ -191,4 +241,6 @@ FAMILIES = {  # name: (family function, weight)
     "van": (van, 0.6),
     "coupe": (coupe, 1.0),
     "compact": (compact, 0.6),
+    "jeep": (jeep, 0.6),
+    "racer": (racer, 0.3),
 }

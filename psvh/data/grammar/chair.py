@@ -121,9 +121,10 @@ def armchair(b: Builder, rng: np.random.Generator) -> None:
     rr = rng.uniform(0.01, 0.06)
     b.add(rounded_box([0, (leg_h + seat_h - 0.1) / 2, 0], [D, seat_h - 0.1 - leg_h, W], rr), "base", mat, "body")
     b.add(rounded_box([0.02, seat_h - 0.05, 0], [D - back_t, 0.1, W - 2 * arm_w], rr), "seat", mat, "cushions")
-    R = rot_z(rng.uniform(0, 0.2))
-    b.add(rounded_box(np.array([-D / 2 + back_t / 2, leg_h, 0]) + R @ [0, (back_h - leg_h) / 2, 0],
-                      [back_t, back_h - leg_h, W], rr * 2, R), "back", mat, "body")
+    tilt = rng.uniform(0, 0.2)
+    R, lift = rot_z(tilt), back_t / 2 * np.sin(tilt)      # lift: the tilted back's rear corner stays up
+    b.add(rounded_box(np.array([-D / 2 + back_t / 2, leg_h + lift, 0]) + R @ [0, (back_h - leg_h - lift) / 2, 0],
+                      [back_t, back_h - leg_h - lift, W], rr * 2, R), "back", mat, "body")
     for s in (-1, 1):
         b.add(rounded_box([0, (leg_h + arm_h) / 2, s * (W - arm_w) / 2], [D, arm_h - leg_h, arm_w], min(rr * 3, arm_w / 2)),
               f"arm{s:+d}", mat, "body")

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from psvh.data.grammar.primitives import Builder, rod, rot_y, rot_z, rounded_box
+from psvh.data.grammar.primitives import Builder, loft, rod, rot_y, rot_z, rounded_box, section
 
 ARM_STYLES = ("box", "roll", "slim", "slope", "none")
 
@@ -46,9 +46,11 @@ def sofa(b: Builder, rng: np.random.Generator, W: float, D: float, arms=("drawn"
     rr = rng.uniform(0.01, 0.07)
     base_top = seat_h - cush_t
     b.add(rounded_box([0, (leg_h + base_top) / 2, 0], [D, base_top - leg_h, W], rr), "base", mat, "frame")
-    R = rot_z(rng.uniform(0, 0.2))
-    bc = np.array([-D / 2 + back_t / 2, leg_h, 0]) + R @ [0, (back_h - leg_h) / 2, 0]
-    b.add(rounded_box(bc, [back_t, back_h - leg_h, W], rr * 1.5, R), "back", mat, "frame")
+    tilt = rng.uniform(0, 0.2)
+    R = rot_z(tilt)
+    lift = back_t / 2 * np.sin(tilt)                   # keeps the tilted back's rear corner above the legs
+    bc = np.array([-D / 2 + back_t / 2, leg_h + lift, 0]) + R @ [0, (back_h - leg_h - lift) / 2, 0]
+    b.add(rounded_box(bc, [back_t, back_h - leg_h - lift, W], rr * 1.5, R), "back", mat, "frame")
     style = rng.choice(ARM_STYLES[:4]).item()
     arm_w = {"box": rng.uniform(0.12, 0.25), "roll": rng.uniform(0.12, 0.22), "slim": rng.uniform(0.04, 0.08),
              "slope": rng.uniform(0.12, 0.2)}[style]
@@ -63,8 +65,9 @@ def sofa(b: Builder, rng: np.random.Generator, W: float, D: float, arms=("drawn"
             b.add(rod([-D / 2, arm_h, z + s * arm_w * 0.1], [D / 2, arm_h, z + s * arm_w * 0.1], arm_w * 0.55, n=12),
                   f"armroll{s:+d}", mat, "frame")
         elif style == "slope":
-            Rz = rot_z(-rng.uniform(0.05, 0.2))
-            b.add(rounded_box([0, (leg_h + arm_h) / 2, z], [D, arm_h - leg_h, arm_w], arm_w * 0.4, Rz), f"arm{s:+d}", mat, "frame")
+            drop = rng.uniform(0.03, 0.12)             # the arm slopes down towards the front
+            b.add(loft([section(-D / 2, leg_h, arm_h, arm_w / 2, z, roundness=5, n=12),
+                        section(D / 2, leg_h, arm_h - drop, arm_w / 2, z, roundness=5, n=12)]), f"arm{s:+d}", mat, "frame")
         else:
             b.add(rounded_box([0, (leg_h + arm_h) / 2, z], [D, arm_h - leg_h, arm_w], min(rr * 2, arm_w * 0.45)),
                   f"arm{s:+d}", mat, "frame")
