@@ -1,0 +1,52 @@
+"""psvh.ablations.probe: the row it reads from three metrics.json, the table it keeps (a re-probe replaces its
+row), and the arguments it refuses. The launches themselves are psvh.run's (tested there)."""
+
+from __future__ import annotations
+
+import csv
+
+import pytest
+
+from psvh.ablations import probe
+
+
+def metrics(iou: float, sil: float, rot: float, per_category: dict | None = None) -> dict:
+    return {"test": {"iou_before": {"0.4": {"mean": iou, "per_category": per_category or {}}},
+                     "silhouette_iou": {"mean": sil}, "pose": {"rotation_median_deg": rot}}}
+
+
+def test_row_reads_each_evaluation_and_the_real_sample_per_category():
+    runs = {"embedded": metrics(0.6, 0.94, 7.5), "real": metrics(0.3, 0.8, 20.0, {"car": 0.4, "chair": 0.2}),
+            "photos": metrics(0.2, 0.5, 40.0)}
+    r = probe.row("augment", ["data/augment=sim_to_real"], runs, 512.34, "Some CPU", "32-true")
+    assert (r["embedded_iou"], r["embedded_sil"], r["embedded_rot_median"]) == (0.6, 0.94, 7.5)
+    assert (r["real_iou"], r["real_sil"], r["photos_iou"], r["photos_sil"]) == (0.3, 0.8, 0.2, 0.5)
+    assert r["real_iou_per_category"] == "car=0.4 chair=0.2"
+    assert r["coarse_s"] == 512.3 and r["overrides"] == "data/augment=sim_to_real"
+    assert probe.figures({"test": {}}) == {"iou": None, "sil": None, "rot_median": None}  # absent: None, no crash
+
+
+def test_the_table_keeps_one_row_per_probe_in_order(tmp_path):
+    runs = {s: metrics(0.5, 0.9, 5.0) for s in probe.SETS}
+    probe.append_row(tmp_path, probe.row("baseline", [], runs, 1.0, "cpu", "32-true"))
+    probe.append_row(tmp_path, probe.row("augment", ["a=1"], runs, 2.0, "cpu", "32-true"))
+    rows = probe.append_row(tmp_path, probe.row("baseline", [], {**runs, "real": metrics(0.25, 0.9, 5.0)}, 3.0,
+                                                "cpu", "32-true"))
+    assert [r["name"] for r in rows] == ["augment", "baseline"]        # re-probed: its row replaced, last
+    stored = list(csv.DictReader((tmp_path / "probe.csv").open()))
+    assert [r["name"] for r in stored] == ["augment", "baseline"] and stored[1]["real_iou"] == "0.25"
+    table = (tmp_path / "probe.md").read_text().splitlines()
+    header = next(i for i, line in enumerate(table) if line.startswith("| probe"))
+    assert table[header + 1].count("---") == table[header].count("|") - 1
+    assert table[header + 3].startswith("| baseline | (defaults) | 0.500 | 0.900 | 5.000 | 0.250 |")
+
+
+@pytest.mark.parametrize("given", ["+stage=refine", "experiment=smoke", "+test_data.root=/x"])
+def test_the_probe_refuses_what_it_sets_itself(given, tmp_path):
+    with pytest.raises(SystemExit, match="the probe sets these itself"):
+        probe.main(["--out", str(tmp_path), given])
+
+
+def test_the_probe_needs_a_real_tree(tmp_path):
+    with pytest.raises(SystemExit, match="is absent"):
+        probe.main(["--out", str(tmp_path), "--real-root", str(tmp_path / "nope")])
