@@ -14,9 +14,10 @@ tried on the short probe schedule (``conf/experiment/probe.yaml``: stage 1 only,
 
 Each probe appends one row to ``DIR/probe.csv`` (rewritten atomically) and rewrites ``DIR/probe.md`` from it:
 V's IoU at 0.4 (mean of the per-category means; per category on the real sample), S-Net's silhouette IoU and
-P-Net's median rotation error for each of the three, with the wall time of the stage-1 launch (data, training and its embedded evaluation), the CPU and the precision. The
-real sample is one model per category (72 views): a lever's row is a measurement on three objects, read beside
-the embedded and photo columns, never tuned for alone. Default ``DIR``: ``<output_root>/probe``.
+P-Net's median rotation error for each of the three, with the wall time of the stage-1 launch (data, training
+and its embedded evaluation), the CPU and the precision. The real sample is one model per category (72 views): a
+lever's row is a measurement on three objects, read beside the embedded and photo columns, never tuned for
+alone. Default ``DIR``: ``<output_root>/probe``.
 """
 
 from __future__ import annotations
@@ -89,7 +90,8 @@ def _fmt(value) -> str:
 def markdown(rows: list[dict]) -> str:
     """probe.md: the rows as one table, in the order they were probed."""
     head = ("| probe | overrides | embedded V IoU | embedded sil. | embedded rot. med. (°) | real V IoU | real sil. "
-            "| real rot. med. (°) | photos V IoU | photos sil. | real V IoU per category | stage-1 launch (s) | CPU, precision |")
+            "| real rot. med. (°) | photos V IoU | photos sil. | real V IoU per category | stage-1 launch (s) "
+            "| CPU, precision |")
     lines = ["# Sim-to-real probes (python -m psvh.ablations.probe; conf/experiment/probe.yaml)", "",
              "Stage 1 only (400 steps). V IoU at 0.4, mean of per-category means; sil. = S-Net's silhouette IoU; "
              "real = the real R2N2 sample (one model per category, every view, white background); photos = the "
