@@ -12,9 +12,10 @@ from psvh.data.voxelize import voxelize
 ALL = [(c, f) for c in sorted(FAMILIES) for f in FAMILIES[c]]
 SEEDS = (0, 1, 2)
 
-COLLAPSE_BOUND = {"airplane": 0.62, "car": 0.82, "chair": 0.60, "couch": 0.80}
-"""Upper bounds on the mean nearest-training-shape IoU at 30 models per category, seed 0 (measured values
-and margins in the test's docstring); a category collapsing to a few templates exceeds them."""
+COLLAPSE_BOUND = {"airplane": 0.63, "car": 0.78, "chair": 0.52, "couch": 0.79}
+"""Upper bounds on the mean nearest-training-shape IoU at 30 models per category, seed 0: measured airplane
+0.573, car 0.717, chair 0.453, couch 0.734 (``python -m psvh.data.diversity --version 2
+--models-per-category 30``), plus about 0.06; a category collapsing to a few templates exceeds them."""
 
 
 def _shape(cat, fam, seed):
@@ -131,8 +132,25 @@ def test_diversity_cli_tiny(capsys):
 
 
 def test_no_category_collapses_to_templates():
-    """Mean nearest-training-shape IoU at 30 models per category (seed 0) stays below COLLAPSE_BOUND.
-    Measured: see the module constant; bounds are the measured values plus about 0.05–0.08."""
+    """Mean nearest-training-shape IoU at 30 models per category (seed 0) stays below COLLAPSE_BOUND."""
     res = diversity(version=2, models_per_category=30, seed=0)
     for cat, bound in COLLAPSE_BOUND.items():
         assert res[cat] < bound, f"{cat}: nearest-shape IoU {res[cat]:.3f} >= {bound} (collapsing to templates?)"
+
+
+@pytest.mark.parametrize("fam", sorted(FAMILIES["airplane"]))
+def test_airplane_wing_tips_thin_in_voxels(fam):
+    occ, _, _ = voxelize(_shape("airplane", fam, 0).parts)
+    zs = np.nonzero(occ.any(axis=(0, 1)))[0]
+    for z in (zs[1], zs[-2]):
+        assert 1 <= occ[:, :, z].sum(axis=1).max() <= 3, f"{fam}: wing tip {occ[:, :, z].sum(axis=1).max()} voxels thick"
+
+
+def test_chair_legs_thin_in_voxels():
+    """Bottom voxel layer of a four-legged chair: four leg footprints of at most 3×3 voxels."""
+    from scipy import ndimage
+    for seed in SEEDS:
+        occ, _, _ = voxelize(_shape("chair", "four_leg", seed).parts)
+        y = np.nonzero(occ.any(axis=(0, 2)))[0][0]
+        labels, n = ndimage.label(occ[:, y, :])
+        assert n == 4 and np.bincount(labels.ravel())[1:].max() <= 9, f"seed {seed}: {n} footprints"

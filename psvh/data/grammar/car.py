@@ -87,11 +87,12 @@ def _base(rng, L, W, wr, belt, roof, **kw) -> Profile:
     d = dict(L=L, W=W, wr=wr, wb=rng.uniform(0.56, 0.66), belt=belt, roof=roof, round=rng.uniform(2.6, 7.0),
              tumble=rng.uniform(0.72, 0.9), clearance=rng.uniform(0.35, 0.7))
     d.update(kw)
-    hs, ws = rng.uniform(0.85, 1.2), rng.uniform(0.88, 1.15)     # whole-car stretch: height, width
+    hs, ws = rng.uniform(0.78, 1.28), rng.uniform(0.82, 1.2)     # whole-car stretch: height, width, length
     for k in ("belt", "hood", "deck", "roof", "wr"):
         d[k] *= hs
     d["W"] *= ws
-    d["wb"] *= rng.uniform(0.9, 1.08)
+    d["L"] *= rng.uniform(0.88, 1.18)
+    d["wb"] *= rng.uniform(0.88, 1.1)
     return Profile(**d)
 
 
@@ -144,6 +145,7 @@ def pickup(b: Builder, rng: np.random.Generator) -> None:
               c_base=cab_rear, round=rng.uniform(5.0, 9.0), clearance=rng.uniform(0.7, 1.0))
     assemble(b, rng, p)
     wall, wh = rng.uniform(0.012, 0.02), rng.uniform(0.04, 0.08)     # bed walls above the belt line
+    L, W, belt = p.L, p.W, p.belt                                    # after the whole-car stretch
     x0, x1 = -L / 2, cab_rear * L - 0.01
     for s in (-1, 1):
         b.add(box([(x0 + x1) / 2, belt + wh / 2, s * (W / 2 - wall / 2)], [x1 - x0, wh, wall]), f"bedwall{s:+d}", "paint", "body")
@@ -161,17 +163,18 @@ def van(b: Builder, rng: np.random.Generator) -> None:
 
 def coupe(b: Builder, rng: np.random.Generator) -> None:
     belt = rng.uniform(0.15, 0.2)
-    assemble(b, rng, _base(rng, 1.0, rng.uniform(0.4, 0.47), rng.uniform(0.065, 0.085), belt,
+    p = assemble(b, rng, _base(rng, 1.0, rng.uniform(0.4, 0.47), rng.uniform(0.065, 0.085), belt,
                            belt + rng.uniform(0.07, 0.11), hood=belt - rng.uniform(0.03, 0.06),
                            deck=belt - rng.uniform(0.0, 0.02), a_base=rng.uniform(0.05, 0.16),
                            a_top=rng.uniform(-0.1, -0.02), c_top=rng.uniform(-0.25, -0.15),
                            c_base=rng.uniform(-0.45, -0.32), round=rng.uniform(2.4, 5.0),
                            clearance=rng.uniform(0.25, 0.45)))
     if rng.random() < 0.6:
+        belt, x = p.deck, -p.L / 2 + 0.03
         sy = belt + rng.uniform(0.03, 0.06)
-        b.add(box([-0.47, sy, 0], [0.07, 0.012, 0.38]), "spoiler", "paint", "trim")
+        b.add(box([x, sy, 0], [0.07, 0.012, p.W * 0.9]), "spoiler", "paint", "trim")
         for s in (-1, 1):
-            b.add(box([-0.47, (belt + sy) / 2, s * 0.12], [0.02, sy - belt + 0.01, 0.012]), f"spoiler_post{s:+d}", "paint", "trim")
+            b.add(box([x, (belt + sy) / 2, s * p.W * 0.3], [0.02, sy - belt + 0.01, 0.012]), f"spoiler_post{s:+d}", "paint", "trim")
 
 
 def compact(b: Builder, rng: np.random.Generator) -> None:
@@ -233,14 +236,14 @@ def _roof_rails(b: Builder, p: Profile) -> None:
 
 
 FAMILIES = {  # name: (family function, weight)
-    "sedan": (sedan, 1.5),
+    "sedan": (sedan, 1.2),
     "hatchback": (hatchback, 1.0),
     "wagon": (wagon, 0.6),
     "suv": (suv, 1.2),
     "pickup": (pickup, 0.8),
-    "van": (van, 0.6),
+    "van": (van, 0.8),
     "coupe": (coupe, 1.0),
     "compact": (compact, 0.6),
-    "jeep": (jeep, 0.6),
-    "racer": (racer, 0.3),
+    "jeep": (jeep, 0.8),
+    "racer": (racer, 0.4),
 }
