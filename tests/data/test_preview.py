@@ -48,3 +48,55 @@ def test_empty_tree_is_an_error(tmp_path):
     (tmp_path / "ShapeNetVox32").mkdir()
     with pytest.raises(R2N2Error, match="no readable models"):
         contact_sheet(tmp_path, tmp_path / "x.png")
+
+
+def _fake_real_tree(root, models):
+    """A tiny real tree: only ShapeNetRendering/<synset>/<model>/rendering/00.png (RGBA), as the real row needs."""
+    import numpy as np
+
+    for synset, model, colour in models:
+        d = root / "ShapeNetRendering" / synset / model / "rendering"
+        d.mkdir(parents=True)
+        rgba = np.zeros((137, 137, 4), np.uint8)
+        rgba[40:100, 30:110] = (*colour, 255)
+        Image.fromarray(rgba).save(d / "00.png")
+        (d / "renderings.txt").write_text("00.png\n")
+    return root
+
+
+def test_compare_sheet_has_a_row_per_version_and_a_real_row(tmp_path):
+    import numpy as np
+
+    from psvh.data.preview import LABEL_HEIGHT, compare_sheet
+
+    real = _fake_real_tree(tmp_path / "real", [("02958343", "real_car_0", (200, 0, 0)),
+                                               ("02828884", "real_bench_0", (0, 0, 200))])
+    size, categories = 32, ["car", "airplane", "chair", "couch"]
+    out = compare_sheet(tmp_path / "sheet.png", versions=(1, 2), real=real, models=1, seed=0,
+                        categories=categories, image_size=size)
+    with Image.open(out) as im:
+        sheet = np.asarray(im.convert("RGB"))
+    assert sheet.shape[:2] == (3 * (LABEL_HEIGHT + size), len(categories) * size)  # 3 rows × 4 columns
+    rows = [sheet[r * (LABEL_HEIGHT + size) + LABEL_HEIGHT:(r + 1) * (LABEL_HEIGHT + size)] for r in range(3)]
+    assert not np.array_equal(rows[0], rows[1]) and not np.array_equal(rows[1], rows[2])
+    assert (rows[0] < 250).any() and (rows[1] < 250).any()  # the generated objects are drawn, not blank
+    centre = rows[2][size // 2, size // 2::size].astype(int)  # the middle pixel of each real cell
+    assert np.abs(centre[0] - (200, 0, 0)).max() <= 3  # real car first (its category is compared)
+    assert np.abs(centre[1] - (0, 0, 200)).max() <= 3  # then the bench
+    assert (rows[2][:, 2 * size:] == 255).all()  # the rest of the real row is white
+    again = compare_sheet(tmp_path / "again.png", versions=(1, 2), real=real, models=1, seed=0,
+                          categories=categories, image_size=size)
+    assert again.read_bytes() == out.read_bytes()  # deterministic
+
+
+def test_compare_cli_without_real_skips_the_real_row(tmp_path, capsys):
+    from psvh.data.preview import LABEL_HEIGHT
+
+    out = tmp_path / "sheet.png"
+    assert main(["--compare", "--versions", "2", "--models", "1", "--categories", "chair,car",
+                 "--image-size", "24", "--out", str(out)]) == 0
+    assert "no --real tree" in capsys.readouterr().out
+    with Image.open(out) as im:
+        assert im.size == (2 * 24, LABEL_HEIGHT + 24)  # one row (v2), two columns
+    assert main(["--compare", "--versions", "1", "--models", "1", "--categories", "car", "--image-size", "24",
+                 "--real", str(tmp_path / "absent"), "--out", str(tmp_path / "x.png")]) == 1  # a bad tree: error
