@@ -120,7 +120,7 @@ def render_views(parts_or_mesh, colors, views: Sequence[tuple[float, float, floa
     Returns uint8 (V, H, W, 4) RGBA; background alpha 0, object alpha 255, anti-aliased edges.
     """
     mesh, face_color = _as_mesh(parts_or_mesh, colors)
-    V, S = len(views), int(image_size)
+    S = int(image_size)
     if appearance is not None:
         return _render_v2(parts_or_mesh, mesh, views, S, lights, rng, supersample, appearance)
     if lights is None:
