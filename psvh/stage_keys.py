@@ -40,6 +40,8 @@ def _data_identity(cfg: DictConfig) -> dict:
     generate = data.get("generate")
     if isinstance(generate, dict) and generate.get("version") == DEFAULT_VERSION:  # as before versions existed
         generate.pop("version")
+    if isinstance(generate, dict) and generate.get("shapes", "unset") is None:  # the version's own: as before
+        generate.pop("shapes")
     if "augment" in data and not augment_enabled(data["augment"]):  # all off (the default): as before it existed
         data.pop("augment")
     data["training_data_version"] = TRAINING_DATA_VERSION

@@ -221,7 +221,7 @@ def test_datamodule_instantiates_without_setup(compose_psvh, data):
     assert dm.category_names == ["car", "airplane", "chair", "couch"]
     assert (dm.generate is None) == (data == "r2n2")
     if data == "synthetic":
-        assert dm.generate == {"models_per_category": 100, "seed": 0, "workers": 2, "version": 1}
+        assert dm.generate == {"models_per_category": 100, "seed": 0, "workers": 2, "version": 1, "shapes": None}
         assert dm.root.name == "synthetic-n100-seed0"
 
 

@@ -5,4 +5,4 @@ defaults:
   - augment: none        # training-image augmentation, all off: conf/data/augment/ (data/augment=sim_to_real)
   - _self_
 # version 1: synthetic-n100-seed0 (as before versions existed); version 2: synthetic-v2-n100-seed0
-root: ${paths.cache_dir}/synthetic${psvh_generator_tag:${data.generate.version}}-n${data.generate.models_per_category}-seed${data.generate.seed}
+root: ${paths.cache_dir}/synthetic${psvh_generator_tag:${data.generate.version},${data.generate.shapes}}-n${data.generate.models_per_category}-seed${data.generate.seed}

@@ -43,7 +43,7 @@ from psvh.data.binvox import write_binvox
 from psvh.data.render import random_light, render_views
 from psvh.data.shapes import CATEGORIES, SYNSET_TO_NAME, generate_shape
 from psvh.data.split import split_ids
-from psvh.data.version import VERSIONS, check_version
+from psvh.data.version import VERSIONS, check_shapes, check_version
 from psvh.data.voxelize import voxelize
 from psvh.io import atomic_write_text
 
@@ -79,7 +79,7 @@ def png_bytes(rgba: np.ndarray) -> bytes:
 
 
 def build_model(synset: str, index: int, seed: int, views: int = N_VIEWS, image_size: int = IMAGE_SIZE,
-                version: int = 1):
+                version: int = 1, shapes: str | None = None):
     """Generate one model in memory: (shape, view list, images (V, H, W, 4) uint8, (occupancy, translate, scale)).
 
     Streams of ``SeedSequence((seed, synset, index))``: shape, views, lights, and for version 2 a fourth for the
@@ -87,9 +87,10 @@ def build_model(synset: str, index: int, seed: int, views: int = N_VIEWS, image_
     as version 1's).
     """
     version = check_version(version)
+    grammar = check_shapes(shapes, version) is None
     streams = np.random.SeedSequence([int(seed), int(synset), int(index)]).spawn(3 if version == 1 else 4)
     ss_shape, ss_views, ss_light = streams[:3]
-    shape = generate_shape(synset, np.random.default_rng(ss_shape), version=version)
+    shape = generate_shape(synset, np.random.default_rng(ss_shape), version=version, grammar=grammar)
     cams = sample_views(np.random.default_rng(ss_views), views)
     lrng = np.random.default_rng(ss_light)
     if version == 1:
@@ -112,13 +113,13 @@ def is_complete(root: Path, synset: str, mid: str) -> bool:
 
 
 def write_model(root: str | os.PathLike, synset: str, index: int, seed: int, views: int = N_VIEWS,
-                image_size: int = IMAGE_SIZE, version: int = 1) -> str:
+                image_size: int = IMAGE_SIZE, version: int = 1, shapes: str | None = None) -> str:
     """Build and write one model unless it is already complete; return its id."""
     root = Path(root)
     mid = model_id(seed, synset, index)
     if is_complete(root, synset, mid):
         return mid
-    _, cams, images, (occ, translate, scale) = build_model(synset, index, seed, views, image_size, version)
+    _, cams, images, (occ, translate, scale) = build_model(synset, index, seed, views, image_size, version, shapes)
     write_model_files(root, synset, mid, cams, images, occ, translate, scale)
     return mid
 
@@ -182,14 +183,17 @@ def render_worker_context():
 
 def generate_dataset(root: str | os.PathLike, models_per_category: int, seed: int = 0, workers: int = 1,
                      categories=None, progress: bool = True, views: int = N_VIEWS,
-                     image_size: int = IMAGE_SIZE, version: int = 1) -> Path:
+                     image_size: int = IMAGE_SIZE, version: int = 1, shapes: str | None = None) -> Path:
     """Generate (or finish) the synthetic dataset under ``root``; return ``root`` as a Path.
 
     categories: names ("car") or synsets ("02958343"), a list or a comma-separated string; None = all four.
     workers: processes (1 = in this process). Output bytes do not depend on it.
     version: the generator version, one of :data:`VERSIONS` (``data.generate.version``).
+    shapes: None (the version's own) or "v1" (version 1's shapes under version 2's appearance;
+        ``data.generate.shapes``); recorded in dataset.json when set.
     """
     version = check_version(version)
+    shapes = check_shapes(shapes, version)
     if models_per_category < 1:
         raise ValueError(f"models_per_category must be >= 1, got {models_per_category}")
     if views < 1:
@@ -199,6 +203,8 @@ def generate_dataset(root: str | os.PathLike, models_per_category: int, seed: in
     params = {"generator": "psvh.data.generate", "version": str(version), "seed": int(seed),
               "models_per_category": int(models_per_category), "views": int(views), "image_size": int(image_size),
               "categories": {SYNSET_TO_NAME[s]: s for s in synsets}}
+    if shapes is not None:  # unset: dataset.json as before the field existed
+        params["shapes"] = shapes
     root.mkdir(parents=True, exist_ok=True)
     info = root / "dataset.json"
     if info.exists():
@@ -217,11 +223,11 @@ def generate_dataset(root: str | os.PathLike, models_per_category: int, seed: in
     workers = max(1, min(int(workers), len(tasks)))
     if workers == 1:
         for s, i in tasks:
-            ids[s].append(write_model(root, s, i, seed, views, image_size, version))
+            ids[s].append(write_model(root, s, i, seed, views, image_size, version, shapes))
             bar.update()
     else:
         with ProcessPoolExecutor(max_workers=workers, mp_context=render_worker_context()) as pool:
-            futures = {pool.submit(write_model, root, s, i, seed, views, image_size, version): s for s, i in tasks}
+            futures = {pool.submit(write_model, root, s, i, seed, views, image_size, version, shapes): s for s, i in tasks}
             for fut in as_completed(futures):
                 ids[futures[fut]].append(fut.result())
                 bar.update()
@@ -250,11 +256,13 @@ def main(argv: list[str] | None = None) -> Path:
     p.add_argument("--views", type=int, default=N_VIEWS, help="renderings per model (R2N2: 24)")
     p.add_argument("--version", type=int, default=1, choices=VERSIONS,
                    help="generator version: 1 flat colours (default), 2 materials and soft shading")
+    p.add_argument("--shapes", choices=["v1"], default=None,
+                   help="v1: version 1's shapes under version 2's appearance (default: the version's own)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     a = p.parse_args(argv)
     return generate_dataset(a.root, a.models_per_category, seed=a.seed, workers=a.workers,
                             categories=a.categories, progress=not a.no_progress, views=a.views,
-                            version=a.version)
+                            version=a.version, shapes=a.shapes)
 
 
 if __name__ == "__main__":

@@ -450,12 +450,13 @@ def _couch(rng: np.random.Generator) -> Shape:
 _GENERATORS = {"chair": _chair, "airplane": _airplane, "car": _car, "couch": _couch}
 
 
-def generate_shape(synset: str, rng: np.random.Generator, version: int = 1) -> Shape:
+def generate_shape(synset: str, rng: np.random.Generator, version: int = 1, grammar: bool = True) -> Shape:
     """Generate one normalised object of category ``synset`` (synset id like "03001627" or a name like "chair").
 
     version: the generator version (:data:`psvh.data.generate.VERSIONS`). 1: the grammar of this module.
         2: ``psvh.data.grammar.generate_shape_v2(synset, rng)`` where that package exists, else this module's
         grammar with ``materials`` and ``groups`` left None (the renderer derives them from the part names).
+    grammar: False gives version 2 this module's shapes (``data.generate.shapes=v1``).
     Deterministic given the state of ``rng``.
     """
     name = SYNSET_TO_NAME.get(synset, synset)
@@ -464,7 +465,7 @@ def generate_shape(synset: str, rng: np.random.Generator, version: int = 1) -> S
                          f"or synsets {sorted(CATEGORIES.values())}")
     if version not in (1, 2):
         raise ValueError(f"generate_shape: version must be one of [1, 2], got {version!r}")
-    if version == 2 and importlib.util.find_spec("psvh.data.grammar") is not None:
+    if version == 2 and grammar and importlib.util.find_spec("psvh.data.grammar") is not None:
         from psvh.data.grammar import generate_shape_v2   # (an error inside the package is raised, not hidden)
 
         return generate_shape_v2(CATEGORIES[name], rng)

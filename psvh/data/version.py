@@ -14,6 +14,9 @@ from omegaconf import OmegaConf
 
 VERSIONS = (1, 2)
 DEFAULT_VERSION = 1
+# ``data.generate.shapes``: None = the version's own shapes; "v1" = version 1's shapes under version 2's
+# appearance, so that the appearance and the shapes can be measured as separate levers (issue #14 item 6)
+SHAPES = (None, "v1")
 
 
 def check_version(version) -> int:
@@ -24,11 +27,23 @@ def check_version(version) -> int:
     return int(version)
 
 
-def generator_tag(version) -> str:
+def check_shapes(shapes, version) -> str | None:
+    """``data.generate.shapes`` checked against the version: None, or "v1" with version 2 (version 1 has only
+    its own shapes); else a ValueError naming the field."""
+    if shapes not in SHAPES:
+        raise ValueError(f"data.generate.shapes must be null (the version's own) or 'v1', got {shapes!r}")
+    if shapes is not None and check_version(version) == 1:
+        raise ValueError("data.generate.shapes=v1 needs data.generate.version=2: version 1 has only its own shapes")
+    return shapes
+
+
+def generator_tag(version, shapes=None) -> str:
     """What the version adds to a generated tree's folder name: "" for 1 (names as before versions existed),
-    "-v2" for 2: ``synthetic-v2-n100-seed0``, so a version-2 tree never reuses version 1's cache."""
+    "-v2" for 2: ``synthetic-v2-n100-seed0``, so a version-2 tree never reuses version 1's cache;
+    "-v2-v1shapes" for version 2 on version 1's shapes."""
     v = check_version(version)
-    return "" if v == 1 else f"-v{v}"
+    tag = "" if v == 1 else f"-v{v}"
+    return tag + ("-v1shapes" if check_shapes(shapes, v) == "v1" else "")
 
 
 def register_resolvers() -> None:

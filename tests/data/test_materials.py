@@ -236,3 +236,27 @@ def test_textures_vary_the_albedo_mildly():
         assert 0.7 < t.min() and t.max() < 1.2 and t.std() > 0.005, kind
     with pytest.raises(ValueError, match="unknown texture 'plaid'"):
         materials.texture("plaid", q)
+
+
+# ------------------------------------------------------------------ data.generate.shapes: appearance alone
+def test_v2_on_v1_shapes_keeps_v1_geometry_and_gets_its_own_tree(tmp_path, compose_psvh):
+    from psvh.data.version import check_shapes
+    from psvh.pipeline import stage_key
+
+    _, cams1, im1, vox1 = build_model(CATEGORIES["chair"], 1, seed=0, views=2, version=1)
+    _, cams2, im2, vox2 = build_model(CATEGORIES["chair"], 1, seed=0, views=2, version=2, shapes="v1")
+    _, _, _, vox_grammar = build_model(CATEGORIES["chair"], 1, seed=0, views=2, version=2)
+    assert cams1 == cams2 and all(np.array_equal(a, b) for a, b in zip(vox1, vox2))   # v1's shape and cameras
+    assert not np.array_equal(vox1[0], vox_grammar[0])                                  # the grammar's differs
+    assert np.array_equal(im1[..., 3], im2[..., 3]) and not np.array_equal(im1[..., :3], im2[..., :3])
+    assert generator_tag(2, "v1") == "-v2-v1shapes" and generator_tag(2) == "-v2" and generator_tag(1) == ""
+    with pytest.raises(ValueError, match="needs data.generate.version=2"):
+        check_shapes("v1", 1)
+    with pytest.raises(ValueError, match="data.generate.shapes must be null"):
+        generate_dataset(tmp_path, 1, version=2, shapes="v3", progress=False)
+    generate_dataset(tmp_path / "t", 1, seed=0, views=1, categories="car", version=2, shapes="v1", progress=False)
+    assert json.loads((tmp_path / "t" / "dataset.json").read_text())["shapes"] == "v1"
+    base = ("+stage=coarse", "paths.cache_dir=/psvh-cache", "data.generate.version=2")
+    own, v1_shapes = compose_psvh(*base), compose_psvh(*base, "data.generate.shapes=v1")
+    assert Path(v1_shapes.data.root).name == "synthetic-v2-v1shapes-n100-seed0"
+    assert stage_key(own, "coarse") != stage_key(v1_shapes, "coarse")

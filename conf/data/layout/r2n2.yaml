@@ -15,6 +15,9 @@ generate:               # the generator's settings (psvh.data.generate), used wh
   # 2: ShapeNet-like materials (paint, wood, fabric, chrome, glass, ...), textures, specular highlights, three
   # lights, smooth normals (psvh.data.materials); its tree is synthetic-v2-n<N>-seed<S>. data.generate.version=2
   version: 1
+  # null: the version's own shapes (2: psvh.data.grammar's families); v1: version 1's shapes under version 2's
+  # appearance (tree synthetic-v2-v1shapes-...), to measure appearance and shapes as separate levers
+  shapes: null
 batch_size: ${training.batch_size}   # one optimiser step, all ranks together (training=paper: 24)
 eval_batch_size: 64
 # auto: 0 (in-process; items are cheap slices of the cache) on machines with <= 4 CPU cores such as a 2-core
