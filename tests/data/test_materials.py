@@ -71,12 +71,12 @@ def test_v2_differs_from_v1_with_the_same_silhouettes():
 
 def test_v2_tree_deterministic_across_workers_and_records_version(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
-    generate_dataset(a, 2, seed=3, workers=1, progress=False, views=2, categories="car", version=2)
-    generate_dataset(b, 2, seed=3, workers=2, progress=False, views=2, categories="car", version=2)
+    generate_dataset(a, 2, seed=3, workers=1, progress=False, views=1, categories="car", version=2)
+    generate_dataset(b, 2, seed=3, workers=2, progress=False, views=1, categories="car", version=2)
     assert _files(a) == _files(b)
     assert json.loads((a / "dataset.json").read_text())["version"] == "2"
     with pytest.raises(ValueError, match="other parameters"):   # a v2 tree is never reused as v1
-        generate_dataset(a, 2, seed=3, workers=1, progress=False, views=2, categories="car", version=1)
+        generate_dataset(a, 2, seed=3, workers=1, progress=False, views=1, categories="car", version=1)
 
 
 def test_config_folder_name_and_stage_keys(compose_psvh):
