@@ -37,11 +37,10 @@ def _data_identity(cfg: DictConfig) -> dict:
     for k in ("synsets", "split_file"):  # unset (the default): left out
         if data.get(k) is None:
             data.pop(k, None)
-    generate = data.get("generate")
-    if isinstance(generate, dict) and generate.get("version") == DEFAULT_VERSION:  # as before versions existed
-        generate.pop("version")
-    if isinstance(generate, dict) and generate.get("shapes", "unset") is None:  # the version's own: as before
-        generate.pop("shapes")
+    generate = data.get("generate") or {}
+    for k, default in (("version", DEFAULT_VERSION), ("shapes", None)):  # defaults: keys as before they existed
+        if k in generate and generate[k] == default:
+            generate.pop(k)
     if "augment" in data and not augment_enabled(data["augment"]):  # all off (the default): as before it existed
         data.pop("augment")
     data["training_data_version"] = TRAINING_DATA_VERSION

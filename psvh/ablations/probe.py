@@ -32,7 +32,7 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from psvh.ablations.driver import REAL_R2N2, real_categories
+from psvh.ablations.driver import REAL_R2N2, _run, real_categories
 from psvh.compose import output_root
 from psvh.io import atomic_write_text
 from psvh.precision import cpu_name
@@ -43,14 +43,6 @@ FIGURES = {"iou": ("iou_before", "0.4", "mean"), "sil": ("silhouette_iou", "mean
            "rot_median": ("pose", "rotation_median_deg")}
 COLUMNS = (["name", "overrides", "coarse_s", *[f"{s}_{f}" for s in SETS for f in FIGURES]]
            + ["real_iou_per_category", "cpu", "precision"])
-
-
-def _run(args: list[str]) -> None:
-    import subprocess
-
-    command = [sys.executable, "-m", "psvh.run", *args]
-    print("+", " ".join(command), flush=True)
-    subprocess.run(command, check=True)
 
 
 def _get(block: dict, path: tuple[str, ...]):

@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from psvh.data.shapes import CATEGORIES, SYNSET_TO_NAME
+from psvh.data.shapes import CATEGORIES, SYNSET_TO_NAME, generate_shape
 from psvh.data.split import split_ids
 from psvh.data.voxelize import voxelize
 
@@ -40,25 +40,14 @@ def nearest_iou(test: np.ndarray, train: np.ndarray) -> np.ndarray:
     return iou.max(axis=1)
 
 
-def shape_generator(version: int):
-    """``f(synset, rng) -> Shape`` of generator version 1 (:mod:`psvh.data.shapes`) or 2 (:mod:`psvh.data.grammar`)."""
-    if version == 1:
-        from psvh.data.shapes import generate_shape
-        return lambda synset, rng: generate_shape(synset, rng)
-    if version == 2:
-        from psvh.data.grammar import generate_shape_v2
-        return generate_shape_v2
-    raise ValueError(f"version must be 1 or 2, got {version!r}")
-
-
 def category_grids(synset: str, models: int, seed: int, version: int, resolution: int = 32) -> dict[str, np.ndarray]:
     """model id -> bool (D, D, D) occupancy [x, y, z] of the first ``models`` models of ``synset``."""
-    from psvh.data.generate import model_id
-    gen = shape_generator(version)
+    from psvh.data.generate import model_id, model_streams
+
     out = {}
-    for i in range(models):
-        ss_shape = np.random.SeedSequence([int(seed), int(synset), int(i)]).spawn(3)[0]
-        shape = gen(synset, np.random.default_rng(ss_shape))
+    for i in range(models):  # the generator's own shape stream and dispatch, so the figure describes its trees
+        rng = np.random.default_rng(model_streams(seed, synset, i, version)[0])
+        shape = generate_shape(synset, rng, version=version)
         out[model_id(seed, synset, i)] = voxelize(shape.parts, resolution=resolution)[0]
     return out
 

@@ -78,17 +78,21 @@ def png_bytes(rgba: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
+def model_streams(seed: int, synset: str, index: int, version: int = 1) -> list[np.random.SeedSequence]:
+    """The random streams of one model: shape, views, lights, and for version 2 materials (children of
+    ``SeedSequence((seed, synset, index))``; ``spawn(4)``'s first three are ``spawn(3)``'s)."""
+    return np.random.SeedSequence([int(seed), int(synset), int(index)]).spawn(3 if version == 1 else 4)
+
+
 def build_model(synset: str, index: int, seed: int, views: int = N_VIEWS, image_size: int = IMAGE_SIZE,
                 version: int = 1, shapes: str | None = None):
     """Generate one model in memory: (shape, view list, images (V, H, W, 4) uint8, (occupancy, translate, scale)).
 
-    Streams of ``SeedSequence((seed, synset, index))``: shape, views, lights, and for version 2 a fourth for the
-    materials (``spawn(4)``'s first three children are ``spawn(3)``'s, so version 2's shape and cameras are drawn
-    as version 1's).
+    Streams: :func:`model_streams` (version 2's shape and cameras are drawn as version 1's).
     """
     version = check_version(version)
     grammar = check_shapes(shapes, version) is None
-    streams = np.random.SeedSequence([int(seed), int(synset), int(index)]).spawn(3 if version == 1 else 4)
+    streams = model_streams(seed, synset, index, version)
     ss_shape, ss_views, ss_light = streams[:3]
     shape = generate_shape(synset, np.random.default_rng(ss_shape), version=version, grammar=grammar)
     cams = sample_views(np.random.default_rng(ss_views), views)

@@ -26,6 +26,7 @@ import numpy as np
 import trimesh
 from trimesh.transformations import rotation_matrix
 
+from psvh.data.version import check_version
 from psvh.data.voxelize import normalize_parts
 
 CATEGORIES: dict[str, str] = {
@@ -463,8 +464,7 @@ def generate_shape(synset: str, rng: np.random.Generator, version: int = 1, gram
     if name not in _GENERATORS:
         raise ValueError(f"unknown category {synset!r}; expected one of {sorted(CATEGORIES)} "
                          f"or synsets {sorted(CATEGORIES.values())}")
-    if version not in (1, 2):
-        raise ValueError(f"generate_shape: version must be one of [1, 2], got {version!r}")
+    version = check_version(version)
     if version == 2 and grammar and importlib.util.find_spec("psvh.data.grammar") is not None:
         from psvh.data.grammar import generate_shape_v2   # (an error inside the package is raised, not hidden)
 

@@ -28,6 +28,7 @@ import numpy as np
 
 from psvh.data.grammar import airplane, car, chair, couch
 from psvh.data.grammar.primitives import Builder
+from psvh.data.materials import MATERIALS  # noqa: F401  the names a part may carry (Shape.materials)
 from psvh.data.shapes import CATEGORIES, SYNSET_TO_NAME, Shape
 
 FAMILIES = {
@@ -38,8 +39,6 @@ FAMILIES = {
 }
 """category name -> {family name: (family function, weight)}."""
 
-MATERIALS = ("paint", "metal", "chrome", "wood", "fabric", "leather", "plastic", "rubber", "glass")
-"""The material names a part may carry (``Shape.materials``)."""
 
 
 def category_name(synset: str) -> str:
