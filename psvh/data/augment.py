@@ -164,12 +164,18 @@ class ImageAugment:
         procedural_backgrounds: of the training images that get a background (``data.background_prob``), the
             share whose background is procedural (:func:`psvh.data.backgrounds.procedural_background`) rather
             than a photo of the training pool; 0 = photos only. Never used for val / test backgrounds.
+        plain_backgrounds: of the training images that get a background, the share on one plain colour
+            (:func:`psvh.data.backgrounds.plain_background`), drawn before the procedural share; 0 = none.
+        object_recolour: probability that the object's own colours are replaced, before the blend, by a neutral
+            material (:func:`recolour_object`: greys and whites like airliners, grey chairs, black or white
+            cars), so that no colour means "background"; 0 = off.
     """
 
     def __init__(self, brightness: float = 0.0, contrast: float = 0.0, saturation: float = 0.0, hue: float = 0.0,
                  gamma: float = 0.0, blur_prob: float = 0.0, blur_sigma: Sequence[float] = (0.4, 1.2),
                  noise_std: float = 0.0, jpeg_prob: float = 0.0, jpeg_quality: Sequence[int] = (40, 90),
-                 procedural_backgrounds: float = 0.0):
+                 procedural_backgrounds: float = 0.0, plain_backgrounds: float = 0.0,
+                 object_recolour: float = 0.0):
         for name, value in (("brightness", brightness), ("contrast", contrast), ("saturation", saturation),
                             ("gamma", gamma), ("noise_std", noise_std)):
             if not float(value) >= 0.0:
@@ -177,7 +183,8 @@ class ImageAugment:
         if not 0.0 <= float(hue) <= 0.5:
             raise ValueError(f"data.augment.hue must be in [0, 0.5] turns, got {hue!r}")
         for name, value in (("blur_prob", blur_prob), ("jpeg_prob", jpeg_prob),
-                            ("procedural_backgrounds", procedural_backgrounds)):
+                            ("procedural_backgrounds", procedural_backgrounds),
+                            ("plain_backgrounds", plain_backgrounds), ("object_recolour", object_recolour)):
             if not 0.0 <= float(value) <= 1.0:
                 raise ValueError(f"data.augment.{name} must be a probability in [0, 1], got {value!r}")
         self.brightness, self.contrast, self.saturation = float(brightness), float(contrast), float(saturation)
@@ -186,17 +193,25 @@ class ImageAugment:
         self.blur_sigma = _range("blur_sigma", blur_sigma, 1e-3, 10.0)
         self.jpeg_quality = tuple(int(q) for q in _range("jpeg_quality", jpeg_quality, 1, 95))
         self.procedural_backgrounds = float(procedural_backgrounds)
+        self.plain_backgrounds, self.object_recolour = float(plain_backgrounds), float(object_recolour)
 
     @property
     def image_ops_enabled(self) -> bool:
-        """Whether :meth:`__call__` changes anything (procedural backgrounds act in the blend, not here)."""
+        """Whether :meth:`__call__` changes anything (backgrounds and object recolouring act in the blend)."""
         return any(x > 0 for x in (self.brightness, self.contrast, self.saturation, self.hue, self.gamma,
                                    self.blur_prob, self.noise_std, self.jpeg_prob))
 
     @property
     def enabled(self) -> bool:
         """Whether training items differ from unaugmented ones at all."""
-        return self.image_ops_enabled or self.procedural_backgrounds > 0
+        return self.image_ops_enabled or any(x > 0 for x in (self.procedural_backgrounds, self.plain_backgrounds,
+                                                             self.object_recolour))
+
+    @property
+    def new_fields_at_default(self) -> tuple[str, ...]:
+        """Fields added after the first augmented checkpoints, at their default (off): stage keys leave them
+        out, so those checkpoints keep their keys."""
+        return tuple(k for k in ("plain_backgrounds", "object_recolour") if getattr(self, k) == 0.0)
 
     def __repr__(self) -> str:
         fields = ", ".join(f"{k}={v!r}" for k, v in vars(self).items())
@@ -225,6 +240,25 @@ class ImageAugment:
         if self.jpeg_prob > 0 and rng.random() < self.jpeg_prob:
             out = jpeg_roundtrip(out, int(rng.integers(self.jpeg_quality[0], self.jpeg_quality[1] + 1)))
         return out
+
+
+def recolour_object(rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The object's colours replaced by a neutral material: float32 (H, W, 3) RGB in [0, 1] (the rendering's
+    pixels before the blend; alpha is untouched) → a new array of the same shape.
+
+    Its luma is mapped linearly onto a random grey range — half of the time a light one, [U(0.5, 0.85), 1]
+    (white and light-grey objects), else the sorted pair of two U(0, 1) draws — then tinted by up to ±8 % per
+    channel and mixed back with up to half of the original colour. Shading stays (the luma's variation);
+    the hue goes. Draws, in order: the range (1 or 3 numbers), the tint (3), the mix (1)."""
+    grey = np.clip(rgb @ LUMA, 0.0, 1.0)
+    if rng.random() < 0.5:
+        lo, hi = rng.uniform(0.5, 0.85), 1.0
+    else:
+        lo, hi = np.sort(rng.uniform(0.0, 1.0, 2))
+    tint = 1.0 + rng.uniform(-0.08, 0.08, 3)
+    keep = 0.5 * rng.uniform(0.0, 1.0)
+    neutral = np.clip((lo + (hi - lo) * grey)[..., None] * tint.astype(np.float32), 0.0, 1.0)
+    return (neutral * np.float32(1.0 - keep) + rgb * np.float32(keep)).astype(np.float32)
 
 
 def as_augment(augment: ImageAugment | Mapping | None) -> ImageAugment | None:

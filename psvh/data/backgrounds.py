@@ -226,6 +226,14 @@ def _clutter(size: int, rng: np.random.Generator) -> np.ndarray:
 _PROCEDURAL = {"gradient": _gradient, "noise": _noise, "texture": _texture, "clutter": _clutter}
 
 
+def plain_background(size: int, rng: np.random.Generator) -> np.ndarray:
+    """One plain colour, ``size``² (uint8, H×W×3): half of the time a random colour of :func:`_colours`, else a
+    light grey in [0.7, 1] (near the renderings' white), so that S-Net meets objects on flat backgrounds that
+    are not white."""
+    colour = _colours(1, rng)[0] if rng.random() < 0.5 else np.full(3, rng.uniform(0.7, 1.0), np.float32)
+    return np.broadcast_to(np.round(colour * 255.0).astype(np.uint8), (size, size, 3)).copy()
+
+
 def procedural_background(size: int, rng: np.random.Generator, kind: str | None = None) -> np.ndarray:
     """A download-free ``size``² background (uint8, H×W×3) of a random kind of :data:`PROCEDURAL_KINDS` (or
     ``kind``), a function of ``rng``'s state only."""

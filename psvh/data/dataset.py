@@ -31,8 +31,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, Sampler
 
-from psvh.data.augment import ImageAugment, as_augment
-from psvh.data.backgrounds import procedural_background, random_crop
+from psvh.data.augment import ImageAugment, as_augment, recolour_object
+from psvh.data.backgrounds import plain_background, procedural_background, random_crop
 from psvh.data.r2n2 import ALPHA_THRESHOLD, ModelRecord, Problem, R2N2Error, load_model_views_or_problem
 from psvh.geometry import crop_intrinsics, r2n2_intrinsics, r2n2_pose
 
@@ -180,7 +180,10 @@ class R2N2Views(Dataset):
         if self.augment is not None and deterministic:
             raise ValueError("image augmentation is for training items only; evaluation items "
                              "(deterministic=True) are never augmented: pass augment=None")
-        self.procedural = self.augment.procedural_backgrounds if self.augment is not None else 0.0
+        on = self.augment is not None
+        self.procedural = self.augment.procedural_backgrounds if on else 0.0
+        self.plain = self.augment.plain_backgrounds if on else 0.0
+        self.recolour = self.augment.object_recolour if on else 0.0
         self.background_prob, self.backgrounds = background_prob, backgrounds or []
         if background_prob > 0 and not self.backgrounds:
             raise ValueError("background_prob > 0 needs background images")
@@ -219,13 +222,18 @@ class R2N2Views(Dataset):
         rgba = self.index.rgba[m, v, y0:y0 + s, x0:x0 + s]
         alpha = rgba[..., 3:4].astype(np.float32) / 255.0
         if self.background_prob > 0 and rng.random() < self.background_prob:
-            if self.procedural > 0 and rng.random() < self.procedural:
+            if self.plain > 0 and rng.random() < self.plain:
+                background = plain_background(s, rng).astype(np.float32) / 255.0
+            elif self.procedural > 0 and rng.random() < self.procedural:
                 background = procedural_background(s, rng).astype(np.float32) / 255.0
             else:
                 background = random_crop(self.backgrounds, s, rng).astype(np.float32) / 255.0
         else:
             background = np.float32(1.0)
-        image = rgba[..., :3].astype(np.float32) / 255.0 * alpha + background * (1.0 - alpha)
+        rgb = rgba[..., :3].astype(np.float32) / 255.0
+        if self.recolour > 0 and rng.random() < self.recolour:
+            rgb = recolour_object(rgb, rng)
+        image = rgb * alpha + background * (1.0 - alpha)
         image = np.ascontiguousarray(image.transpose(2, 0, 1))
         if self.augment is not None and self.augment.image_ops_enabled:
             image = self.augment(image, rng)  # the composited RGB only: silhouette, voxels, pose untouched

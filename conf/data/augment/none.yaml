@@ -19,3 +19,7 @@ jpeg_quality: [40, 90]  # its quality, uniform integer in [min, max] (1-95)
 procedural_backgrounds: 0.0  # share of the background-blended training images (data.background_prob) whose
                              # background is procedural (gradients, value noise, stripes/checkers, clutter;
                              # psvh.data.backgrounds) instead of a training-pool photo; val/test: held-out photos
+plain_backgrounds: 0.0       # share of the background-blended training images on one plain colour (half random,
+                             # half light grey; psvh.data.backgrounds.plain_background), drawn before the above
+object_recolour: 0.0         # probability that the object's colours become a neutral material before the blend
+                             # (greys and whites; psvh.data.augment.recolour_object): no colour means background
