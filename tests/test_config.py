@@ -119,6 +119,24 @@ def test_cpu_nets_and_hull_instantiate(compose_psvh):
         assert nets["pnet"](image).shape == (1, 6)
 
 
+NET_FILES = [(net, p.stem) for net in ("vnet", "snet", "pnet", "rnet")
+             for p in sorted((CONF / "model" / net).glob("*.yaml"))]
+
+
+@pytest.mark.parametrize("net,choice", NET_FILES, ids=[f"{n}={c}" for n, c in NET_FILES])
+def test_every_net_file_composes_beside_the_cpu_preset_and_builds(compose_psvh, net, choice):
+    """Each file of conf/model/<net>/ swaps that one net (model/<net>=<file>) and builds on the meta device."""
+    from psvh.nets import PNet, RNet, SNet, VNet
+
+    cfg = compose_psvh("model=cpu", f"model/{net}={choice}")
+    with torch.device("meta"):
+        built = instantiate(cfg.model[net])
+    assert isinstance(built, {"vnet": VNet, "snet": SNet, "pnet": PNet, "rnet": RNet}[net])
+    if net == "snet":
+        with torch.device("meta"):
+            assert built(torch.zeros(2, 3, 128, 128)).shape == (2, 1, 128, 128)
+
+
 def test_paper_nets_instantiate_on_meta_device(compose_psvh):
     cfg = compose_psvh("model=paper")
     with torch.device("meta"):

@@ -11,7 +11,7 @@ import torch
 
 from psvh.data.augment import (ImageAugment, add_noise, adjust_brightness, adjust_contrast, adjust_gamma,
                                adjust_saturation, as_augment, augment_enabled, gaussian_blur, hue_matrix,
-                               jitter_colour, jpeg_roundtrip, rotate_hue)
+                               jitter_colour, jpeg_roundtrip, recolour_object, rotate_hue)
 
 SIM_TO_REAL = dict(brightness=0.3, contrast=0.3, saturation=0.5, hue=0.05, gamma=0.3, blur_prob=0.3,
                    noise_std=0.03, jpeg_prob=0.3, procedural_backgrounds=0.5)
@@ -242,3 +242,71 @@ def test_stage_keys_change_only_when_augmentation_is_on(compose_psvh):
     with open_dict(cfg), open_dict(base):  # the experiment overrides the augmentation only
         del cfg.data["augment"], base.data["augment"]
     assert cfg == base
+
+
+# ------------------------------------------------------------------ before the blend: object recolouring
+
+
+def test_recolour_object_maps_the_luma_onto_a_grey_range_and_drops_the_hue():
+    """A pure red, green and blue patch of one luma each: after recolouring every pixel is within the tint and
+    the kept share of its own colour of (lo + (hi − lo) · luma); the saturation falls at least by half."""
+    rgb = np.zeros((3, 4, 3), np.float32)
+    for i in range(3):
+        rgb[i, :, i] = 1.0
+    luma = (rgb @ np.array([0.299, 0.587, 0.114])).astype(np.float32)
+    for seed in range(20):
+        out = recolour_object(rgb, np.random.default_rng(seed))
+        assert out.shape == rgb.shape and out.dtype == np.float32 and 0 <= out.min() and out.max() <= 1
+        assert np.array_equal(out, recolour_object(rgb, np.random.default_rng(seed)))  # a function of the draws
+        # replay the documented draws: range, tint, share kept
+        rng = np.random.default_rng(seed)
+        lo, hi = (rng.uniform(0.5, 0.85), 1.0) if rng.random() < 0.5 else np.sort(rng.uniform(0, 1, 2))
+        tint = 1.0 + rng.uniform(-0.08, 0.08, 3)
+        keep = 0.5 * rng.uniform(0, 1)
+        neutral = np.clip((lo + (hi - lo) * luma)[..., None] * tint, 0, 1)
+        np.testing.assert_allclose(out, neutral * (1 - keep) + rgb * keep, atol=1e-6)
+        spread_in, spread_out = np.ptp(rgb, axis=-1), np.ptp(out, axis=-1)
+        assert np.all(spread_out <= 0.5 * spread_in + 0.17 + 1e-6)  # keep ≤ 1/2, tint ±8 % of ≤ 1
+
+
+def test_object_recolour_changes_only_the_opaque_pixels(tiny_r2n2):
+    """On white, recolouring every object changes the object's pixels and leaves every transparent one white."""
+    plain = _dm(tiny_r2n2, background_prob=0.0, crop_shift=0)
+    recoloured = _dm(tiny_r2n2, background_prob=0.0, crop_shift=0, augment={"object_recolour": 1.0})
+    index = plain.datasets["train"].index
+    changed = 0
+    for i, (x, y) in enumerate(zip(_items(plain.datasets["train"]), _items(recoloured.datasets["train"]))):
+        m, v = divmod(i, index.views)
+        clear = torch.from_numpy(np.asarray(index.rgba[m, v, 4:132, 4:132, 3]) == 0)
+        assert torch.equal(y["image"][:, clear], torch.ones_like(y["image"][:, clear]))
+        changed += int(not torch.equal(x["image"][:, ~clear], y["image"][:, ~clear]))
+        assert all(torch.equal(x[k], y[k]) for k in x if k != "image")
+    assert changed == len(index) * index.views
+
+
+def test_plain_backgrounds_are_one_colour_behind_the_object(tiny_r2n2):
+    dm = _dm(tiny_r2n2, background_prob=1.0, crop_shift=0, augment={"plain_backgrounds": 1.0})
+    ds, index = dm.datasets["train"], dm.datasets["train"].index
+    for i, x in enumerate(_items(ds)):
+        m, v = divmod(i, index.views)
+        clear = torch.from_numpy(np.asarray(index.rgba[m, v, 4:132, 4:132, 3]) == 0)
+        background = x["image"][:, clear]
+        assert torch.equal(background, background[:, :1].expand_as(background))
+
+
+def test_stage_keys_leave_the_later_fields_out_at_their_default(compose_psvh):
+    """experiment=augment's checkpoints were trained before plain_backgrounds and object_recolour existed:
+    their keys stay; setting either changes every stage's key."""
+    from omegaconf import open_dict
+
+    from psvh.stage_keys import stage_key
+
+    stages = ("coarse", "refine", "finetune")
+    cfg = compose_psvh("+stage=finetune", "experiment=augment")
+    before = compose_psvh("+stage=finetune", "experiment=augment")
+    with open_dict(before):
+        del before.data.augment["plain_backgrounds"], before.data.augment["object_recolour"]
+    assert [stage_key(cfg, s) for s in stages] == [stage_key(before, s) for s in stages]
+    for on in ("data.augment.plain_backgrounds=0.3", "data.augment.object_recolour=0.5"):
+        other = compose_psvh("+stage=finetune", "experiment=augment", on)
+        assert all(stage_key(other, s) != stage_key(cfg, s) for s in stages), on

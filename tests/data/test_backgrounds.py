@@ -77,3 +77,13 @@ def test_procedural_background_draws_every_kind_and_rejects_unknown_ones():
     assert len({procedural_background(32, rng).tobytes() for _ in range(12)}) == 12
     with pytest.raises(ValueError, match="kind must be one of"):
         procedural_background(32, rng, "plasma")
+
+
+def test_plain_background_is_one_colour_and_a_function_of_the_draws():
+    from psvh.data.backgrounds import plain_background
+
+    for seed in range(10):
+        image = plain_background(16, np.random.default_rng(seed))
+        assert image.shape == (16, 16, 3) and image.dtype == np.uint8
+        assert (image == image[0, 0]).all()
+        assert np.array_equal(image, plain_background(16, np.random.default_rng(seed)))
