@@ -1,11 +1,14 @@
 """psvh.ablations.probe: the row it reads from three metrics.json, the table it keeps (a re-probe replaces its
-row), and the arguments it refuses. The launches themselves are psvh.run's (tested there)."""
+row), and the arguments it refuses. The launches themselves are psvh.run's (tested there). The S-Net probe:
+its IoU on constant predictions, its backgrounds, one tiny run end to end."""
 
 from __future__ import annotations
 
 import csv
 
+import numpy as np
 import pytest
+import torch
 
 from psvh.ablations import probe
 
@@ -50,3 +53,52 @@ def test_the_probe_refuses_what_it_sets_itself(given, tmp_path):
 def test_the_probe_needs_a_real_tree(tmp_path):
     with pytest.raises(SystemExit, match="is absent"):
         probe.main(["--out", str(tmp_path), "--real-root", str(tmp_path / "nope")])
+
+
+# ------------------------------------------------------------------ the S-Net probe
+
+
+class _Constant(torch.nn.Module):
+    """An S-Net stand-in predicting the same logit everywhere."""
+
+    def __init__(self, logit: float):
+        super().__init__()
+        self.logit = logit
+
+    def forward(self, image):
+        return torch.full((image.shape[0], 1, *image.shape[2:]), self.logit)
+
+
+def test_silhouette_iou_of_constant_predictions_is_known_by_construction(tiny_r2n2, compose_psvh):
+    from hydra.utils import instantiate
+
+    from psvh.ablations import snet_probe
+
+    dm = instantiate(compose_psvh(f"data.root={tiny_r2n2}", "data.generate=null", "data.categories=[car,chair]",
+                                  "data.num_workers=0").data)
+    dm.setup()
+    views = snet_probe.on_backgrounds(dm.datasets["test"], None, seed=0)
+    items = np.arange(len(views))
+    area = np.array([views[int(i)]["silhouette"].mean().item() for i in items])  # all-object: IoU = area share
+    assert snet_probe.silhouette_iou(_Constant(10.0), views, items, batch=3) == pytest.approx(area.mean(), abs=1e-6)
+    assert snet_probe.silhouette_iou(_Constant(-10.0), views, items) == 0.0
+    photos = snet_probe.on_backgrounds(dm.datasets["test"], [np.zeros((160, 160, 3), np.uint8)], seed=0)
+    x, y = views[0], photos[0]
+    index = dm.datasets["test"].index
+    opaque = torch.from_numpy(np.asarray(index.rgba[0, 0, 4:132, 4:132, 3]) == 255)
+    assert torch.equal(x["image"][:, opaque], y["image"][:, opaque])      # the object is the same
+    assert (y["image"][:, ~opaque] < x["image"][:, ~opaque]).any()        # black photo behind it, not white
+
+
+def test_snet_probe_trains_measures_and_writes_its_row(tiny_overrides, tmp_path):
+    from psvh.ablations import snet_probe
+
+    overrides = [o for o in tiny_overrides if not o.startswith(("~callbacks", "+trainer", "callbacks."))]
+    assert snet_probe.main(["--name", "tiny", "--steps", "2", "--images", "4", "--out", str(tmp_path),
+                            "--real-root", str(tmp_path / "no_real_tree"), *overrides,
+                            "data.num_workers=0"]) == 0
+    row, = list(csv.DictReader((tmp_path / "snet_probe.csv").open()))
+    assert row["name"] == "tiny" and row["steps"] == "2" and float(row["gflops"]) > 0
+    assert all(0.0 <= float(row[s]) <= 1.0 for s in ("emb_white", "emb_train", "emb_heldout"))
+    assert row["real_white"] == row["real_heldout"] == ""                  # no real tree: not measured
+    assert "| tiny |" in (tmp_path / "snet_probe.md").read_text()

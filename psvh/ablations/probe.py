@@ -99,17 +99,18 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def append_row(out: Path, new: dict) -> list[dict]:
-    """Add ``new`` to ``out/probe.csv`` (a probe of the same name replaces its row) and rewrite probe.md."""
-    path = out / "probe.csv"
+def append_row(out: Path, new: dict, columns=COLUMNS, stem: str = "probe", render=None) -> list[dict]:
+    """Add ``new`` to ``out/<stem>.csv`` (a probe of the same name replaces its row; both files rewritten
+    atomically) and rewrite ``out/<stem>.md`` with ``render(rows)`` (default :func:`markdown`)."""
+    path = out / f"{stem}.csv"
     rows = list(csv.DictReader(path.open())) if path.is_file() else []
-    rows = [r for r in rows if r["name"] != new["name"]] + [{k: new.get(k, "") for k in COLUMNS}]
+    rows = [r for r in rows if r["name"] != new["name"]] + [{k: new.get(k, "") for k in columns}]
     buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=COLUMNS)
+    writer = csv.DictWriter(buffer, fieldnames=list(columns))
     writer.writeheader()
     writer.writerows(rows)
     atomic_write_text(path, buffer.getvalue())
-    atomic_write_text(out / "probe.md", markdown(rows))
+    atomic_write_text(out / f"{stem}.md", (render or markdown)(rows))
     return rows
 
 
