@@ -71,7 +71,7 @@ class Shape:
 
 
 # --------------------------------------------------------------------------------------------- primitives
-def _box(center, extents, rot: np.ndarray | None = None) -> trimesh.Trimesh:
+def box(center, extents, rot: np.ndarray | None = None) -> trimesh.Trimesh:
     """Axis-aligned box of ``extents`` at ``center``, optionally rotated (3×3) about its centre."""
     T = np.eye(4)
     if rot is not None:
@@ -175,7 +175,7 @@ def _chair(rng: np.random.Generator) -> Shape:
     if seat_round:
         b.add(_rod([0, H - t, 0], [0, H, 0], radius=min(W, D) / 2 * 1.05, sections=24), "seat")
     else:
-        b.add(_box([0, H - t / 2, 0], [D, t, W]), "seat")
+        b.add(box([0, H - t / 2, 0], [D, t, W]), "seat")
 
     # legs: (x, z) top positions, splayed outward at the floor
     xs, zs = D / 2 - inset - leg / 2, W / 2 - inset - leg / 2
@@ -215,30 +215,30 @@ def _chair(rng: np.random.Generator) -> Shape:
 
     style = rng.choice(["solid", "slats_v", "slats_h", "frame"])
     if style == "solid":
-        b.add(_box(at([0, Hb / 2, 0]), [tb, Hb, W * rng.uniform(0.85, 1.0)], R), "back")
+        b.add(box(at([0, Hb / 2, 0]), [tb, Hb, W * rng.uniform(0.85, 1.0)], R), "back")
     else:
         post = max(leg, 0.03)
         for s in (-1, 1):
-            b.add(_box(at([0, Hb / 2, s * (W / 2 - post / 2)]), [post, Hb, post], R), f"post{s}", "back")
+            b.add(box(at([0, Hb / 2, s * (W / 2 - post / 2)]), [post, Hb, post], R), f"post{s}", "back")
         rail = rng.uniform(0.04, 0.1)
-        b.add(_box(at([0, Hb - rail / 2, 0]), [tb, rail, W], R), "top_rail", "back")
+        b.add(box(at([0, Hb - rail / 2, 0]), [tb, rail, W], R), "top_rail", "back")
         if style == "slats_v":
             n = int(rng.integers(2, 6))
             sw = rng.uniform(0.02, 0.05)
             for k, z in enumerate(np.linspace(-W / 2 + post, W / 2 - post, n + 2)[1:-1]):
-                b.add(_box(at([0, Hb / 2, z]), [tb * 0.7, Hb - rail, sw], R), f"slat{k}", "back")
+                b.add(box(at([0, Hb / 2, z]), [tb * 0.7, Hb - rail, sw], R), f"slat{k}", "back")
         elif style == "slats_h":
             n = int(rng.integers(1, 4))
             for k, y in enumerate(np.linspace(0.05, Hb - rail, n + 1)[:-1]):
-                b.add(_box(at([0, y + 0.02, 0]), [tb * 0.7, 0.035, W], R), f"slat{k}", "back")
+                b.add(box(at([0, y + 0.02, 0]), [tb * 0.7, 0.035, W], R), f"slat{k}", "back")
 
     if rng.random() < 0.3:  # arms
         ah = rng.uniform(0.18, 0.28)
         aw = rng.uniform(0.03, 0.07)
         for s in (-1, 1):
             z = s * (W / 2 - aw / 2)
-            b.add(_box([0, H + ah, z], [D, 0.03, aw]), f"arm{s}", "arms")
-            b.add(_box([D / 2 - 0.03, H + ah / 2, z], [0.03, ah, 0.03]), f"arm_post{s}", "arms")
+            b.add(box([0, H + ah, z], [D, 0.03, aw]), f"arm{s}", "arms")
+            b.add(box([D / 2 - 0.03, H + ah / 2, z], [0.03, ah, 0.03]), f"arm_post{s}", "arms")
     return b.build()
 
 
@@ -318,9 +318,9 @@ def _airplane(rng: np.random.Generator) -> Shape:
                 x_le = x_root + root / 2 - sweep * st
                 y = y_w + dihedral * span * st - thick / 2 - er * 1.3
                 b.add(_rod([x_le - el * 0.6, y, z], [x_le + el * 0.4, y, z], er, sections=12), f"engine{st}{s}", "engines")
-                b.add(_box([x_le - el * 0.2, y + er * 0.9, z], [el * 0.6, er * 0.9, 0.008]), f"pylon{st}{s}", "engines")
+                b.add(box([x_le - el * 0.2, y + er * 0.9, z], [el * 0.6, er * 0.9, 0.008]), f"pylon{st}{s}", "engines")
     elif kind == "light":  # propeller blade
-        b.add(_box([xf + nose * 0.97, 0, 0], [0.01, rng.uniform(0.15, 0.22), 0.02]), "propeller", "engines")
+        b.add(box([xf + nose * 0.97, 0, 0], [0.01, rng.uniform(0.15, 0.22), 0.02]), "propeller", "engines")
     return b.build()
 
 
@@ -365,18 +365,18 @@ def _car(rng: np.random.Generator) -> Shape:
         xlen = (xb0 - 0.01) - (-L / 2 + 0.01)
         xc = (xb0 - 0.01 + (-L / 2 + 0.01)) / 2
         for s in (-1, 1):
-            b.add(_box([xc, y1 + wh / 2, s * (W / 2 - wall / 2)], [xlen, wh, wall]), f"bedwall{s}", "body")
-        b.add(_box([-L / 2 + 0.01 + wall / 2, y1 + wh / 2, 0], [wall, wh, W]), "tailgate", "body")
+            b.add(box([xc, y1 + wh / 2, s * (W / 2 - wall / 2)], [xlen, wh, wall]), f"bedwall{s}", "body")
+        b.add(box([-L / 2 + 0.01 + wall / 2, y1 + wh / 2, 0], [wall, wh, W]), "tailgate", "body")
     if kind == "sports" and rng.random() < 0.6:  # rear spoiler
         sy = y1 + rng.uniform(0.03, 0.06)
-        b.add(_box([-L / 2 + 0.05, sy, 0], [0.07, 0.012, W * 0.9]), "spoiler", "trim")
+        b.add(box([-L / 2 + 0.05, sy, 0], [0.07, 0.012, W * 0.9]), "spoiler", "trim")
         for s in (-1, 1):
-            b.add(_box([-L / 2 + 0.05, (y1 + sy) / 2, s * W * 0.3], [0.02, sy - y1, 0.012]), f"spoiler_post{s}", "trim")
+            b.add(box([-L / 2 + 0.05, (y1 + sy) / 2, s * W * 0.3], [0.02, sy - y1, 0.012]), f"spoiler_post{s}", "trim")
     if kind == "suv" and rng.random() < 0.5:  # roof rails
         for s in (-1, 1):
-            b.add(_box([(xt0 + xt1) / 2, ytop + 0.01, s * tw * 0.4], [(xt1 - xt0) * 0.9, 0.015, 0.012]), f"rail{s}", "trim")
+            b.add(box([(xt0 + xt1) / 2, ytop + 0.01, s * tw * 0.4], [(xt1 - xt0) * 0.9, 0.015, 0.012]), f"rail{s}", "trim")
     for s in (-1, 1):  # side mirrors
-        b.add(_box([xb1 - 0.03, y1 + 0.03, s * (W / 2 + 0.012)], [0.025, 0.025, 0.025]), f"mirror{s}", "trim")
+        b.add(box([xb1 - 0.03, y1 + 0.03, s * (W / 2 + 0.012)], [0.025, 0.025, 0.025]), f"mirror{s}", "trim")
 
     # wheels: cylinders along z
     ww = rng.uniform(0.05, 0.08)
@@ -402,17 +402,17 @@ def _couch(rng: np.random.Generator) -> Shape:
     arm_w = rng.uniform(0.08, 0.25) if rng.random() < 0.85 else 0.0
     arm_h = seat_h + rng.uniform(0.08, 0.25)
     base_top = seat_h - cush_t
-    b.add(_box([0, (leg_h + base_top) / 2, 0], [D, base_top - leg_h, W]), "base", "frame")
+    b.add(box([0, (leg_h + base_top) / 2, 0], [D, base_top - leg_h, W]), "base", "frame")
     tilt = np.deg2rad(rng.uniform(0, 12))
     R = rotation_matrix(tilt, [0, 0, 1])[:3, :3]
     bc = np.array([-D / 2 + back_t / 2, leg_h, 0]) + R @ np.array([0, (back_h - leg_h) / 2, 0])
-    b.add(_box(bc, [back_t, back_h - leg_h, W], R), "back", "frame")
+    b.add(box(bc, [back_t, back_h - leg_h, W], R), "back", "frame")
     if arm_w > 0:
         roll = rng.random() < 0.35
         for s in (-1, 1):
             z = s * (W / 2 - arm_w / 2)
             top = arm_h - (arm_w / 2 if roll else 0)
-            b.add(_box([0, (leg_h + top) / 2, z], [D, top - leg_h, arm_w]), f"arm{s}", "frame")
+            b.add(box([0, (leg_h + top) / 2, z], [D, top - leg_h, arm_w]), f"arm{s}", "frame")
             if roll:
                 b.add(_rod([-D / 2, top, z], [D / 2, top, z], arm_w / 2, sections=16), f"armroll{s}", "frame")
     # seat cushions between the arms
@@ -423,18 +423,18 @@ def _couch(rng: np.random.Generator) -> Shape:
     cd = D - back_t - 0.02
     for k in range(n):
         z = -inner / 2 + gap + cw / 2 + k * (cw + gap)
-        b.add(_box([D / 2 - cd / 2, base_top + cush_t / 2, z], [cd, cush_t, cw]), f"cushion{k}", "cushions")
+        b.add(box([D / 2 - cd / 2, base_top + cush_t / 2, z], [cd, cush_t, cw]), f"cushion{k}", "cushions")
         if rng.random() < 0.6:  # back cushion
             bt = rng.uniform(0.08, 0.15)
             bh = rng.uniform(0.25, 0.4)
-            b.add(_box([-D / 2 + back_t + bt / 2, seat_h + bh / 2, z], [bt, bh, cw], R), f"backcushion{k}", "cushions")
+            b.add(box([-D / 2 + back_t + bt / 2, seat_h + bh / 2, z], [bt, bh, cw], R), f"backcushion{k}", "cushions")
     if rng.random() < 0.25:  # chaise extension on one side
         s = rng.choice([-1, 1])
         ext = rng.uniform(0.4, 0.7)
         cwid = min(W * 0.4, 0.7)
         z = s * (W / 2 - cwid / 2)
-        b.add(_box([D / 2 + ext / 2, (leg_h + base_top) / 2, z], [ext, base_top - leg_h, cwid]), "chaise", "frame")
-        b.add(_box([D / 2 + ext / 2, base_top + cush_t / 2, z], [ext, cush_t, cwid]), "chaise_cushion", "cushions")
+        b.add(box([D / 2 + ext / 2, (leg_h + base_top) / 2, z], [ext, base_top - leg_h, cwid]), "chaise", "frame")
+        b.add(box([D / 2 + ext / 2, base_top + cush_t / 2, z], [ext, cush_t, cwid]), "chaise_cushion", "cushions")
     # short legs
     lt = rng.uniform(0.03, 0.06)
     nz = 3 if W > 1.8 else 2
@@ -444,7 +444,7 @@ def _couch(rng: np.random.Generator) -> Shape:
             if round_legs:
                 b.add(_rod([x, 0, z], [x, leg_h + 0.01, z], lt / 2), f"leg{i}{j}", "legs")
             else:
-                b.add(_box([x, (leg_h + 0.01) / 2, z], [lt, leg_h + 0.01, lt]), f"leg{i}{j}", "legs")
+                b.add(box([x, (leg_h + 0.01) / 2, z], [lt, leg_h + 0.01, lt]), f"leg{i}{j}", "legs")
     return b.build()
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
+from psvh.data import shapes as _v1
 from psvh.data.shapes import Shape
 from psvh.data.voxelize import normalize_parts
 
@@ -39,14 +40,7 @@ def rot_y(angle: float) -> np.ndarray:
     return np.array([[c, 0, s], [0, 1.0, 0], [-s, 0, c]])
 
 
-def box(center, extents, rot: np.ndarray | None = None) -> trimesh.Trimesh:
-    """Box of ``extents`` (3,) centred at ``center``, optionally rotated by ``rot`` (3, 3) about its centre."""
-    T = np.eye(4)
-    if rot is not None:
-        T[:3, :3] = rot
-    T[:3, 3] = center
-    return trimesh.creation.box(extents=np.asarray(extents, float), transform=T)
-
+box = _v1.box  # version 1's box, one definition for both grammars
 
 _OCTANT = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [1, 0, 1], [0, 1, 1], [1, 1, 1]], float)
 _OCTANT /= np.linalg.norm(_OCTANT, axis=1, keepdims=True)
