@@ -1,9 +1,9 @@
-# S-Net with the capacity to separate objects from cluttered backgrounds (issue #14): the cpu preset's S-Net
-# segments white backgrounds well but reaches silhouette IoU of only ~0.6 on its own training photos; measured
-# trained alone on the embedded data (1,500 steps, seed 0), this one gives 0.74 there and 0.39 → 0.45 (with
-# experiment=sim_to_real's object recolouring) on the real R2N2 views over held-out photos, against 0.31.
-# A 32-channel stem with a second 3x3 conv at 64², a residual block in every stage (also at 64²), channels
-# doubled, and batch norm: 0.27 GFLOPs per image instead of 0.035 (+16 % of the cpu coarse stage's FLOPs).
+# S-Net with the capacity to separate objects from cluttered backgrounds (issue #14). Trained alone
+# (python -m psvh.ablations.snet_probe, 1,500 steps, seed 0; README "Why S-Net fails on photos"), the cpu
+# preset's S-Net reaches silhouette IoU 0.94 on white but only ~0.62 on its own training photos: short of capacity.
+# This one: a 32-channel stem with a second 3x3 conv at 64², a residual block in every stage (also at 64²),
+# channels doubled, batch norm; 0.27 GFLOPs per image instead of 0.035 (+16 % of the cpu coarse stage's FLOPs).
+# Used by experiment=sim_to_real.
 _target_: psvh.nets.SNet
 _convert_: all
 encoder:
