@@ -2,11 +2,8 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
-import torch
 import trimesh
 from PIL import Image
 
@@ -77,29 +74,7 @@ def test_assemble_places_rows_in_blocks_under_a_header():
         assemble([rows[0], rows[1][:3]])
 
 
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory) -> Path:
-    """An untrained cpu-preset finetune checkpoint whose R-Net's last bias is +4 (V⁺ non-empty), as
-    ``tests/predict/conftest.py`` builds one (that fixture is not visible from here)."""
-    from omegaconf import OmegaConf
-
-    from psvh.compose import compose_config
-    from psvh.model import build_model
-
-    tmp = tmp_path_factory.mktemp("figure_ckpt")
-    cfg = compose_config("+stage=finetune", output_root=tmp)
-    torch.manual_seed(0)
-    model = build_model(cfg.model, cfg.hull)
-    with torch.no_grad():
-        model.rnet.out.bias.fill_(4.0)
-    path = tmp / "final.ckpt"
-    torch.save({"state_dict": {f"model.{k}": v for k, v in model.state_dict().items()},
-                "psvh": {"stage": "finetune", "config": OmegaConf.to_container(cfg, resolve=True)}}, path)
-    return path
-
-
-def test_command_writes_the_grid_and_reuses_the_pipelines_crop(tmp_path, checkpoint, capsys):
-    from psvh.model import load_model
+def test_command_writes_the_grid_and_reuses_the_pipelines_crop(tmp_path, checkpoint, model, capsys):
     from psvh.predict.reconstruct import crop_photos
     from psvh.predict.images import read_photo
 
@@ -114,7 +89,6 @@ def test_command_writes_the_grid_and_reuses_the_pipelines_crop(tmp_path, checkpo
     assert rc == 0, capsys.readouterr().err
     with Image.open(out) as grid:
         assert grid.size == (4 * 128 + 3 * GAP, 16 + 2 * 128 + GAP)          # 2 rows × 4 columns, header 128 // 8
-    model = load_model(checkpoint).model
     for name in ("cutout", "noise"):
         cells = row_cells(work, name, 128)
         assert [c.size for c in cells] == [(128, 128)] * 4
