@@ -1,4 +1,5 @@
-"""Training-time image augmentation: colour jitter, exposure (gamma), blur, sensor noise and JPEG artefacts.
+"""Training-time image augmentation: colour jitter, exposure (gamma), blur, sensor noise and JPEG artefacts (and,
+before the blend, object recolouring; :func:`recolour_object`).
 
 It acts on the composited RGB image of a training item — after the background blend, before any network
 normalisation — and never on its targets (silhouette, voxels, pose, K). Every op below is a plain function of
@@ -249,7 +250,7 @@ def recolour_object(rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     Its luma is mapped linearly onto a random grey range — half of the time a light one, [U(0.5, 0.85), 1]
     (white and light-grey objects), else the sorted pair of two U(0, 1) draws — then tinted by up to ±8 % per
     channel and mixed back with up to half of the original colour. Shading stays (the luma's variation);
-    the hue goes. Draws, in order: the range (1 or 3 numbers), the tint (3), the mix (1)."""
+    the hue goes. Draws, in order: the range (2 or 3 numbers), the tint (3), the mix (1)."""
     grey = np.clip(rgb @ LUMA, 0.0, 1.0)
     if rng.random() < 0.5:
         lo, hi = rng.uniform(0.5, 0.85), 1.0
