@@ -12,7 +12,7 @@ from pathlib import Path
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from psvh.config import upstream_of
-from psvh.data.augment import as_augment, augment_enabled
+from psvh.data.augment import augment_enabled
 from psvh.data.version import DEFAULT_VERSION
 
 # What the train loader feeds beyond cfg.data, so a change there never reuses old checkpoints. 2: augmentation
@@ -43,9 +43,10 @@ def _data_identity(cfg: DictConfig) -> dict:
             generate.pop(k)
     if "augment" in data and not augment_enabled(data["augment"]):  # all off (the default): as before it existed
         data.pop("augment")
-    elif "augment" in data:  # fields added later, at their default: keys as before they existed
-        for k in as_augment(data["augment"]).new_fields_at_default:
-            data["augment"].pop(k, None)
+    elif "augment" in data:  # augment fields added later, at their default (off): keys as before they existed
+        for k in ("plain_backgrounds", "object_recolour"):
+            if data["augment"].get(k) == 0.0:
+                data["augment"].pop(k)
     data["training_data_version"] = TRAINING_DATA_VERSION
     data["root"] = str(Path(data["root"]).resolve())
     return data

@@ -208,12 +208,6 @@ class ImageAugment:
         return self.image_ops_enabled or any(x > 0 for x in (self.procedural_backgrounds, self.plain_backgrounds,
                                                              self.object_recolour))
 
-    @property
-    def new_fields_at_default(self) -> tuple[str, ...]:
-        """Fields added after the first augmented checkpoints, at their default (off): stage keys leave them
-        out, so those checkpoints keep their keys."""
-        return tuple(k for k in ("plain_backgrounds", "object_recolour") if getattr(self, k) == 0.0)
-
     def __repr__(self) -> str:
         fields = ", ".join(f"{k}={v!r}" for k, v in vars(self).items())
         return f"ImageAugment({fields})"
