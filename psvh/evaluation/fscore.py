@@ -28,7 +28,7 @@ One sample at threshold ``t``:
    F = 2PR / (P + R), 0 where P + R = 0. A prediction with no surface (nothing ≥ t) scores 0 against a non-empty
    GT and vice versa; both empty scores 1, mirroring IoU's both-empty rule.
 
-Computed on the CPU in float64. Only "is some point within ``distance``?" is asked, never the nearest one: the GT
+Computed on the CPU in float64, the samples of a batch on torch's intra-op threads (:func:`_pool`). Only "is some point within ``distance``?" is asked, never the nearest one: the GT
 points are hashed into cells of side ≥ ``distance`` and every (prediction, GT) pair in neighbouring cells is
 tested once, which answers P and R together (the values are those of ``scipy.spatial.cKDTree`` queries both
 ways, bit for bit: ``tests/evaluation/test_fscore.py``). Per sample, the GT surface and its cells are built
@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import numpy as np
@@ -225,6 +226,18 @@ def fscore_of_points(pred: np.ndarray, gt: np.ndarray, distance: float = FSCORE_
     return _fscore(np.asarray(pred, np.float64), _reference(np.asarray(gt, np.float64), distance), len(gt), distance)
 
 
+@functools.lru_cache(maxsize=None)
+def _executor(workers: int) -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(workers, thread_name_prefix="fscore")
+
+
+def _pool() -> ThreadPoolExecutor:
+    """Threads for the per-sample work, as many as torch's intra-op threads (marching cubes and the matching's
+    array ops release the GIL for most of their time): the test epoch otherwise scores on one core while the
+    others wait. Every sample's score is computed alone, so the result does not depend on the thread count."""
+    return _executor(max(1, torch.get_num_threads()))
+
+
 def fscore_per_sample(probs: Tensor, target: Tensor, thresholds: Tensor | Sequence[float] = DEFAULT_VOXEL_THRESHOLDS,
                       num_points: int = FSCORE_NUM_POINTS, distance: float = FSCORE_DISTANCE,
                       seed: int = FSCORE_SEED) -> Tensor:
@@ -243,19 +256,31 @@ def fscore_per_sample(probs: Tensor, target: Tensor, thresholds: Tensor | Sequen
     thr = torch.as_tensor(thresholds, dtype=probs.dtype).reshape(-1)
     probs = probs.detach().to("cpu").reshape(B, D, D, D)
     gt = (target.detach().to("cpu").reshape(B, D, D, D).to(probs.dtype) >= 0.5).numpy()
-    out = np.zeros((B, thr.numel()))
-    for i in range(B):
-        packed_gt = np.packbits(gt[i]).tobytes()
-        num_gt = len(_cached_surface(packed_gt, D, num_points, seed))
-        reference = _cached_reference(packed_gt, D, num_points, seed, distance)
-        previous, score = None, 0.0
+    packed_gts = [np.packbits(gt[i]).tobytes() for i in range(B)]
+
+    def reference_of(packed_gt: bytes) -> None:
+        _cached_reference(packed_gt, D, num_points, seed, distance)
+
+    def scores_of(i: int) -> np.ndarray:
+        num_gt = len(_cached_surface(packed_gts[i], D, num_points, seed))
+        reference = _cached_reference(packed_gts[i], D, num_points, seed, distance)
+        row, previous, score = np.zeros(thr.numel()), None, 0.0
         for j, t in enumerate(thr):
             occupied = (probs[i] >= t).numpy()
             if previous is None or not np.array_equal(occupied, previous):   # same occupancy → same score
                 pred = _cached_surface(np.packbits(occupied).tobytes(), D, num_points, seed)
                 score = _fscore(pred, reference, num_gt, distance)
                 previous = occupied
-            out[i, j] = score
+            row[j] = score
+        return row
+
+    pool = _pool()
+    unique = list(dict.fromkeys(packed_gts))
+    if len(unique) <= _cached_reference.cache_info().maxsize:
+        # each GT once (the views of a model share it) before the samples, so that no two threads build the same
+        # one; more GTs than the cache holds would evict each other, and then they are rarely shared anyway
+        list(pool.map(reference_of, unique))
+    out = np.stack(list(pool.map(scores_of, range(B)))) if B else np.zeros((0, thr.numel()))
     return torch.from_numpy(out)
 
 

@@ -271,3 +271,28 @@ def test_input_checks():
         VoxelFScore(2).update(probs, target, torch.tensor([0, 2]))
     with pytest.raises(ValueError, match=r"probs must lie in \[0, 1\], got min"):
         VoxelFScore(2).update(probs + 1, target, torch.tensor([0, 1]))
+
+
+def test_threads_change_no_score():
+    """fscore_per_sample scores samples on torch's intra-op thread count: 1 or 3 threads, a batch whose views
+    share GTs or not, one with more GTs than the reference cache holds (no pre-built GTs), and each sample
+    alone give the same scores bit for bit (the caches cleared between)."""
+    from psvh.evaluation import fscore
+
+    probs, gt = shapes(3, 4)                            # 12 grids, 4 views per GT
+    mixed = torch.cat([probs[::4], probs[1::4]]), torch.cat([gt[::4], gt[1::4]])  # no two neighbours share one
+    threads = torch.get_num_threads()
+
+    def scored(p, g, n):
+        fscore._cached_surface.cache_clear()
+        fscore._cached_reference.cache_clear()
+        torch.set_num_threads(n)
+        try:
+            return fscore_per_sample(p, g)
+        finally:
+            torch.set_num_threads(threads)
+
+    many = shapes(10, 1, seed=2)                        # 10 GTs > the cache's 8
+    for p, g in ((probs, gt), mixed, many):
+        alone = torch.cat([scored(p[i:i + 1], g[i:i + 1], 1) for i in range(len(p))])
+        assert torch.equal(scored(p, g, 1), alone) and torch.equal(scored(p, g, 3), alone)
