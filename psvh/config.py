@@ -130,6 +130,11 @@ class StageTrainingConfig:
     module: Dict[str, Any] = MISSING
     """The stage's LightningModule: ``_target_`` plus its keyword arguments (``lr`` and ``milestones`` per
     net, ...), checked by the class when it is built."""
+    ema_decay: Optional[float] = None
+    """An exponential moving average of the weights, updated after every optimiser step with this decay
+    (Lightning's ``EMAWeightAveraging``: ``avg ← decay·avg + (1 − decay)·w``); validation and the stage's
+    checkpoint use the averaged weights, and a resumed stage resumes both. ``null``: off (then left out of
+    the stage key, so keys stay as before the option existed)."""
 
 
 @dataclass

@@ -18,7 +18,7 @@ from pathlib import Path
 import lightning as L
 import torch
 from hydra.utils import instantiate
-from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.callbacks import EMAWeightAveraging, ModelCheckpoint
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 from omegaconf import DictConfig, OmegaConf
 
@@ -138,8 +138,14 @@ def _run_stage_locked(cfg: DictConfig, stage: str, datamodule, upstream: Path | 
     checkpoint = ModelCheckpoint(dirpath=str(folder), filename="last", every_n_train_steps=every, save_top_k=-1,
                                  save_last=False, enable_version_counter=False, save_on_train_epoch_end=False)
     s = cfg.training[stage]
+    averaging = []
+    if s.get("ema_decay") is not None:
+        if not 0.0 <= float(s.ema_decay) < 1.0:
+            raise ConfigError(f"training.{stage}.ema_decay={s.ema_decay}: expected a decay in [0, 1) (e.g. 0.995), "
+                              "or null for no weight averaging")
+        averaging.append(EMAWeightAveraging(decay=float(s.ema_decay)))
     trainer = build_trainer(cfg, stage, Path(cfg.paths.output_dir), int(s.max_steps),
-                            min(int(s.val_check_interval), int(s.max_steps)), [checkpoint])
+                            min(int(s.val_check_interval), int(s.max_steps)), [*averaging, checkpoint])
     started = time.perf_counter()
     trainer.fit(module, datamodule=datamodule, ckpt_path=str(resume) if resume else None)
     if trainer.interrupted:

@@ -70,8 +70,10 @@ def stage_key(cfg: DictConfig, stage: str) -> str:
     :data:`TRAINING_DATA_VERSION`), nets, hull, schedule, seed, the Trainer's precision (bf16 and float32 runs
     never share a checkpoint), the world size when it is not 1, and the upstream stage's key."""
     model = OmegaConf.to_container(cfg.model, resolve=True)
-    parts = {"stage": stage, "seed": cfg.seed, "precision": str(cfg.trainer.precision),
-             "training": OmegaConf.to_container(cfg.training[stage], resolve=True)}
+    training = OmegaConf.to_container(cfg.training[stage], resolve=True)
+    if training.get("ema_decay") is None:  # off (the default): as before the option existed
+        training.pop("ema_decay", None)
+    parts = {"stage": stage, "seed": cfg.seed, "precision": str(cfg.trainer.precision), "training": training}
     world_size = _world_size(cfg)
     if world_size != 1:
         parts["world_size"] = world_size

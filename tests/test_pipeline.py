@@ -306,3 +306,51 @@ def test_training_data_version_enters_every_stage_key(chain, monkeypatch):
     before = {s: stage_key(chain.cfg, s) for s in CHAIN}
     monkeypatch.setattr(psvh.stage_keys, "TRAINING_DATA_VERSION", psvh.stage_keys.TRAINING_DATA_VERSION + 1)
     assert all(stage_key(chain.cfg, s) != before[s] for s in CHAIN)
+
+
+class _Weights(Callback):
+    """Every parameter after each optimiser step (the weights the EMA averages)."""
+
+    def __init__(self):
+        self.steps: list[dict[str, torch.Tensor]] = []
+
+    def on_train_batch_end(self, trainer, module, *args) -> None:
+        self.steps.append({k: v.detach().clone() for k, v in module.named_parameters()})
+
+
+def test_ema_checkpoint_holds_the_average_of_the_steps_weights(tmp_path, compose_psvh, tiny_overrides,
+                                                               monkeypatch):
+    """training.coarse.ema_decay=d: final.ckpt holds avg_1 = w_1, avg_k = d·avg_(k−1) + (1 − d)·w_k over
+    the weights after each of the 3 steps (recorded), not the last step's; the key changes with the decay
+    and stays the old one without it; a decay outside [0, 1) is refused naming the setting."""
+    decay, steps = 0.6, 3
+    args = ["+stage=coarse", "evaluate=false", "logger=none", "~callbacks.rerun", "~callbacks.lr_monitor",
+            f"training.coarse.max_steps={steps}", f"training.coarse.val_check_interval={steps}"]
+    cfg = compose_psvh(*tiny_overrides, *args, f"training.coarse.ema_decay={decay}", output_root=tmp_path,
+                       output_dir=tmp_path / "run")
+    plain = compose_psvh(*tiny_overrides, *args, output_root=tmp_path, output_dir=tmp_path / "run")
+    null = compose_psvh(*tiny_overrides, *args, "training.coarse.ema_decay=null", output_root=tmp_path,
+                        output_dir=tmp_path / "run")
+    assert stage_key(cfg, "coarse") != stage_key(plain, "coarse") == stage_key(null, "coarse")
+    recorder, original = _Weights(), pipeline.build_trainer
+
+    def recording(cfg, stage, root, max_steps=None, val_check_interval=None, extra_callbacks=None, quiet=False):
+        return original(cfg, stage, root, max_steps, val_check_interval, [*(extra_callbacks or []), recorder], quiet)
+
+    monkeypatch.setattr(pipeline, "build_trainer", recording)
+    run_pipeline(cfg)
+    assert len(recorder.steps) == steps
+    saved = _load(stage_dir(cfg, "coarse") / "final.ckpt")["state_dict"]
+    average = dict(recorder.steps[0])
+    for weights in recorder.steps[1:]:
+        average = {k: decay * average[k] + (1 - decay) * weights[k] for k in average}
+    moved = [k for k in average if not torch.equal(recorder.steps[-1][k], recorder.steps[0][k])]
+    assert moved, "the weights did not move: the check would not tell the average from the last step"
+    for k, expected in average.items():
+        torch.testing.assert_close(saved[k], expected, rtol=1e-6, atol=1e-7)
+    assert any(not torch.allclose(saved[k], recorder.steps[-1][k]) for k in moved)
+
+    bad = compose_psvh(*tiny_overrides, *args, "training.coarse.ema_decay=1.0", output_root=tmp_path / "bad",
+                       output_dir=tmp_path / "bad" / "run")
+    with pytest.raises(pipeline.ConfigError, match=r"training\.coarse\.ema_decay=1\.0: expected a decay in \[0, 1\)"):
+        run_pipeline(bad)
