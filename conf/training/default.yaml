@@ -1,4 +1,6 @@
-# Stage schedules for the embedded benchmark on a laptop CPU (the paper's: training=paper).
+# Stage schedules for the embedded benchmark on a laptop CPU (the paper's: training=paper). Refine and finetune
+# are 360 and 200 steps (were 600 and 300): with V-Net's cheaper decoder, make run trains 135 TFLOPs, 40 % of the
+# previous 342, and keeps Table 1's margins (README: Speed).
 # Each stage: Trainer length/validation settings, and `module` = the LightningModule with its optimiser.
 defaults:
   # each stage's entry below is typed (psvh.config.StageTrainingConfig)
@@ -23,21 +25,21 @@ coarse:
     pose_weights: [1.0, 0.01, 4.0]     # alpha (angles, turns), beta (t_u, t_v, px), gamma (t_Z, grid units)
     angle_ce_weight: 1.0               # cross-entropy on P-Net's angle bins (model.pnet.angle_head=bins)
 refine:
-  max_steps: 600
-  val_check_interval: 300
+  max_steps: 360
+  val_check_interval: 180
   module:
     _target_: psvh.stages.RefineStage
     lr: {rnet: 1.0e-3}
-    milestones: {rnet: [450]}
+    milestones: {rnet: [270]}
     gamma: 0.1
     train_hull: ${ablation.refine_hull}
 finetune:
-  max_steps: 300
-  val_check_interval: 300
+  max_steps: 200
+  val_check_interval: 200
   module:
     _target_: psvh.stages.FinetuneStage
     lr: {vnet: 1.0e-4, snet: 1.0e-4, pnet: 1.0e-4, rnet: 1.0e-4}
-    milestones: {vnet: [200], snet: [200], pnet: [200], rnet: [200]}
+    milestones: {vnet: [135], snet: [135], pnet: [135], rnet: [135]}
     gamma: 0.1
     train_hull: ${ablation.finetune_hull}
     aux_weight: 0.1

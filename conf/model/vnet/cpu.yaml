@@ -13,7 +13,8 @@ encoder:
   block_convs: 1
 feature_dim: 256
 decoder_channels: [128, 64, 64]  # at 4³, 8³, 16³; then 8 logits per 16³ cell → 32³
-block_convs: [1, 1]
+block_convs: [1, 0]              # 3³ convs after the up-convs at 8³, 16³: none at 16³ (62 % of the coarse step's
+                                 # FLOPs; Table 1's margins hold without it: README, Speed)
 subvoxel: true
 head_channels: 0
 head_convs: 0
