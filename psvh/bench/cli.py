@@ -67,7 +67,7 @@ def cpu_kind(cpuinfo: str | None = None) -> str:
     """One line for the README's two timings: does this CPU train in bf16 (AMX / avx512_bf16) or float32?"""
     if cpu_precision(cpuinfo) == "bf16-mixed":
         return "this CPU has AMX/avx512_bf16: bf16 autocast (the README's 'with AMX' make run time applies)"
-    return "this CPU has no AMX/avx512_bf16: float32 (the README's 'AVX2-only, float32' make run time applies)"
+    return "this CPU has no AMX/avx512_bf16: float32 (the README's make run times without bf16 apply: AVX2 or AVX-512, float32)"
 
 
 def format_report(r: dict) -> str:
