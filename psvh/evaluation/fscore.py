@@ -28,9 +28,9 @@ One sample at threshold ``t``:
    F = 2PR / (P + R), 0 where P + R = 0. A prediction with no surface (nothing ≥ t) scores 0 against a non-empty
    GT and vice versa; both empty scores 1, mirroring IoU's both-empty rule.
 
-Computed on the CPU in float64, the samples of a batch on torch's intra-op threads (:func:`_pool`). Only "is some point within ``distance``?" is asked, never the nearest one: the GT
-points are hashed into cells of side ≥ ``distance`` and every (prediction, GT) pair in neighbouring cells is
-tested once, which answers P and R together (the values are those of ``scipy.spatial.cKDTree`` queries both
+Computed on the CPU in float64, the samples of a batch on torch's intra-op threads (:func:`_pool`). Only "is
+some point within ``distance``?" is asked, never the nearest one: the GT points are hashed into cells of side
+≥ ``distance`` and every (prediction, GT) pair in neighbouring cells is tested once, which answers P and R together (the values are those of ``scipy.spatial.cKDTree`` queries both
 ways, bit for bit: ``tests/evaluation/test_fscore.py``). Per sample, the GT surface and its cells are built
 once (and reused across the views of a model, which share the grid, and across V and V⁺: a small cache keyed by
 the grid), a prediction's surface once per threshold that changes the occupancy, and marching cubes runs on the
@@ -232,9 +232,10 @@ def _executor(workers: int) -> ThreadPoolExecutor:
 
 
 def _pool() -> ThreadPoolExecutor:
-    """Threads for the per-sample work, as many as torch's intra-op threads (marching cubes and the matching's
-    array ops release the GIL for most of their time): the test epoch otherwise scores on one core while the
-    others wait. Every sample's score is computed alone, so the result does not depend on the thread count."""
+    """Threads for the per-sample work, as many as torch's intra-op threads, so that the test epoch does not score
+    on one core while the others wait. How much of the work releases the GIL is not measured: a whole `make run`
+    evaluation went from 219 to 201 s on 2 cores. Every sample's score is computed alone, so the result does not
+    depend on the thread count."""
     return _executor(max(1, torch.get_num_threads()))
 
 
