@@ -19,7 +19,7 @@ EXPECTED_CHOICES = {
     "data": {"synthetic", "r2n2"}, "model": {"cpu", "paper"}, "hull": {"default"},
     "ablation": {"full", "no_hull", "gt_hull", "no_prob_maps", "no_finetune"}, "training": {"default", "paper"},
     "trainer": {"cpu", "gpu", "ddp"}, "logger": {"csv", "tensorboard", "none"},
-    "callbacks": {"default", "none", "rerun"}, "experiment": {"smoke", "augment", "probe", "sim_to_real"},
+    "callbacks": {"default", "none", "rerun"}, "experiment": {"smoke", "augment", "probe", "sim_to_real", "fast"},
     "stage": {"coarse", "refine", "finetune", "eval"}, "paths": {"default"},
 }
 RNET_INPUTS = {"full": 4, "no_hull": 1, "gt_hull": 4, "no_prob_maps": 2, "no_finetune": 4}
@@ -288,3 +288,19 @@ def test_cpu_name_reads_the_model_name_line():
     cpuinfo = "processor\t: 0\nvendor_id\t: AuthenticAMD\nmodel name\t: AMD EPYC 7B13\nflags\t\t: avx2\n"
     assert cpu_name(cpuinfo) == "AMD EPYC 7B13"
     assert cpu_name("processor\t: 0\n")  # no model name line: the platform's name, never empty
+
+
+def test_fast_experiment_overrides_only_v_nets_decoder_and_learning_rate(compose_psvh):
+    """experiment=fast (issue #15's measured lever): V-Net's 8³ decoder and its stage-1 learning rate, nothing
+    else; the 8³ decoder builds and gives 32³ logits."""
+    base, fast = compose_psvh(), compose_psvh("experiment=fast")
+    assert fast.model.vnet.subvoxel == 4 and list(fast.model.vnet.decoder_channels) == [128, 64]
+    assert fast.model.vnet.encoder == base.model.vnet.encoder
+    assert fast.training.coarse.module.lr.vnet == 2 * base.training.coarse.module.lr.vnet
+    for key in ("snet", "pnet", "rnet"):
+        assert fast.model[key] == base.model[key]
+    assert fast.training.coarse.module.lr.snet == base.training.coarse.module.lr.snet
+    assert fast.training.refine == base.training.refine and fast.training.finetune == base.training.finetune
+    assert fast.data == base.data and fast.hull == base.hull
+    with torch.no_grad():
+        assert instantiate(fast.model.vnet)(torch.rand(1, 3, 128, 128)).shape == (1, 1, 32, 32, 32)

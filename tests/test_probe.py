@@ -102,3 +102,44 @@ def test_snet_probe_trains_measures_and_writes_its_row(tiny_overrides, tmp_path)
     assert all(0.0 <= float(row[s]) <= 1.0 for s in ("emb_white", "emb_train", "emb_heldout"))
     assert row["real_white"] == row["real_heldout"] == ""                  # no real tree: not measured
     assert "| tiny |" in (tmp_path / "snet_probe.md").read_text()
+
+
+class _Full(torch.nn.Module):
+    """A V-Net stand-in calling every voxel occupied."""
+
+    def forward(self, image):
+        return torch.full((image.shape[0], 1, 32, 32, 32), 10.0)
+
+
+def test_vnet_probe_iou_of_an_all_occupied_grid_is_each_shapes_volume_share(tiny_r2n2, compose_psvh):
+    from hydra.utils import instantiate
+
+    from psvh.ablations import vnet_probe
+
+    dm = instantiate(compose_psvh(f"data.root={tiny_r2n2}", "data.generate=null", "data.categories=[car,chair]",
+                                  "data.num_workers=0").data)
+    dm.setup()
+    test = dm.datasets["test"]
+    shares = {}  # category → each view's IoU: |GT| / 32³ when every voxel is predicted
+    for i in range(len(test)):
+        item = test[i]
+        shares.setdefault(int(item["category"]), []).append(float((item["voxels"] >= 0.5).float().mean()))
+    mean, per_category = vnet_probe.test_iou(_Full(), dm)
+    by_hand = [float(np.mean(shares[c])) for c in sorted(shares)]
+    assert per_category == pytest.approx(by_hand, abs=1e-6)
+    assert mean == pytest.approx(float(np.mean(by_hand)), abs=1e-6)
+
+
+def test_vnet_probe_trains_measures_and_writes_its_row(tiny_overrides, tmp_path):
+    from psvh.ablations import vnet_probe
+
+    overrides = [o for o in tiny_overrides if not o.startswith(("~callbacks", "+trainer", "callbacks."))]
+    assert vnet_probe.main(["--name", "tiny", "--steps", "3", "--at", "2", "--out", str(tmp_path), *overrides,
+                            "data.num_workers=0"]) == 0
+    row, = list(csv.DictReader((tmp_path / "vnet_probe.csv").open()))
+    assert row["name"] == "tiny" and row["steps"] == "3" and float(row["gflops"]) > 0
+    assert 0.0 <= float(row["iou"]) <= 1.0 and row["curve"].startswith("2: ")
+    assert row["per_category"].split()[0::2] == ["car", "chair"]
+    assert "| tiny |" in (tmp_path / "vnet_probe.md").read_text()
+    with pytest.raises(SystemExit):
+        vnet_probe.main(["--steps", "3", "--at", "4", "--out", str(tmp_path), *overrides])

@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from hydra.utils import instantiate
 
+from psvh.ablations.alone import train_alone
 from psvh.ablations.driver import REAL_R2N2, real_categories
 from psvh.ablations.probe import append_row
 from psvh.compose import compose_config, output_root
@@ -64,36 +65,23 @@ def on_backgrounds(views: R2N2Views, photos: list[np.ndarray] | None, seed: int)
 
 
 def train_snet(cfg, steps: int) -> tuple[torch.nn.Module, object, float]:
-    """S-Net of ``cfg.model.snet`` trained alone for ``steps`` steps on ``cfg.data``'s train loader; returns the
-    net, the set-up data module and the training time in seconds."""
+    """S-Net of ``cfg.model.snet`` trained alone for ``steps`` steps on ``cfg.data``'s train loader
+    (:func:`psvh.ablations.alone.train_alone`); returns the net, the set-up data module and the training time in
+    seconds."""
     torch.manual_seed(int(cfg.seed))
     dm = instantiate(cfg.data)
     dm.setup()
     snet = instantiate(cfg.model.snet)
-    module = cfg.training.coarse.module
-    scale = steps / int(cfg.training.coarse.max_steps)
-    optimiser = torch.optim.Adam(snet.parameters(), lr=float(module.lr.snet))
-    schedule = torch.optim.lr_scheduler.MultiStepLR(
-        optimiser, [round(m * scale) for m in module.milestones.snet], float(module.gamma))
-    loader, epoch, step = dm.train_dataloader(), 0, 0
-    snet.train()
     started = time.perf_counter()
-    while step < steps:
-        loader.sampler.set_epoch(epoch)
-        for batch in loader:
-            loss = occupancy_bce(snet(batch["image"]), batch["silhouette"])
-            optimiser.zero_grad(set_to_none=True)
-            loss.backward()
-            optimiser.step()
-            schedule.step()
-            step += 1
-            if step % 250 == 0:
-                print(f"step {step}/{steps}: silhouette BCE {loss.item():.4f} ({time.perf_counter() - started:.0f} s)",
-                      flush=True)
-            if step == steps:
-                break
-        epoch += 1
-    return snet, dm, time.perf_counter() - started
+
+    def report(step: int, loss: torch.Tensor) -> None:
+        if step % 250 == 0:
+            print(f"step {step}/{steps}: silhouette BCE {loss.item():.4f} ({time.perf_counter() - started:.0f} s)",
+                  flush=True)
+
+    train_s = train_alone(snet, "snet", cfg, dm, lambda net, batch: occupancy_bce(net(batch["image"]),
+                                                                                 batch["silhouette"]), steps, report)
+    return snet, dm, train_s
 
 
 def measure(snet: torch.nn.Module, dm, real_root: Path | None, images: int, seed: int) -> dict[str, float]:

@@ -147,12 +147,14 @@ class Decoder3dOptions(TypedDict, total=False):
     * ``head_convs``: 3³ convs inside the head block (paper 3).
     * ``subvoxel``: no 32³ stage: the last 3³ conv gives 8 logits per 16³ cell, one per voxel of its 2³ block
       (3-D pixel shuffle, :func:`depth_to_space_3d`); each net says what else it changes (paper false).
+      ``true`` is a block edge of 2; an int gives the edge itself (:func:`subvoxel_factor`: 1 = false, 2, or 4 =
+      64 logits per 8³ cell, V-Net only).
     """
 
     block_convs: int | Sequence[int]
     head_channels: int
     head_convs: int
-    subvoxel: bool
+    subvoxel: bool | int
 
 
 DECODER_3D_DEFAULTS = Decoder3dOptions(block_convs=2, head_channels=16, head_convs=3, subvoxel=False)
@@ -167,14 +169,25 @@ def decoder_3d_options(owner: str, options: Mapping[str, Any]) -> Decoder3dOptio
     return Decoder3dOptions(**{**DECODER_3D_DEFAULTS, **options})
 
 
+def subvoxel_factor(subvoxel: bool | int, owner: str, allowed: Sequence[int] = (1, 2, 4)) -> int:
+    """The edge ``f`` of the voxel block one cell of a decoder's last stage predicts (``f³`` logits per cell, a
+    ``(32/f)³`` last stage): ``false`` → 1 (a 32³ stage, one logit per voxel), ``true`` → 2, or the int itself.
+    Raises ``ValueError`` naming ``owner`` for a value outside ``allowed``."""
+    factor = (2 if subvoxel else 1) if isinstance(subvoxel, bool) else subvoxel
+    if not isinstance(factor, int) or factor not in allowed:
+        raise ValueError(f"{owner}: subvoxel={subvoxel!r}; use false, true (= 2) or one of {list(allowed)}")
+    return factor
+
+
 def decoder_3d_head(in_channels: int, options: Decoder3dOptions) -> tuple[nn.Module, nn.Conv3d]:
     """The last two modules of a 3-D decoder, created in this order: the stride-1 head block
     (:class:`UpBlock3d`, ``nn.Identity`` when ``head_channels`` is 0), and the 3³ conv to one logit per voxel
-    (8 per cell when ``subvoxel``). Shape: ``B×in_channels×D×H×W -> B×(1 or 8)×D×H×W``."""
+    (``f³`` per cell, ``f`` = :func:`subvoxel_factor`). Shape: ``B×in_channels×D×H×W -> B×f³×D×H×W``."""
     head_channels = options["head_channels"]
     head = (UpBlock3d(in_channels, head_channels, options["head_convs"], upsample=False) if head_channels > 0
             else nn.Identity())
-    return head, conv3d(head_channels if head_channels > 0 else in_channels, 8 if options["subvoxel"] else 1, 3)
+    factor = subvoxel_factor(options["subvoxel"], "3-D decoder head")
+    return head, conv3d(head_channels if head_channels > 0 else in_channels, factor**3, 3)
 
 
 def space_to_depth_3d(x: torch.Tensor, factor: int = 2) -> torch.Tensor:

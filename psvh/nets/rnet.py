@@ -18,7 +18,8 @@ import torch
 from torch import nn
 
 from psvh.nets.blocks import (Decoder3dOptions, UpBlock3d, activation, check_shape, conv3d, decoder_3d_head,
-                              decoder_3d_options, depth_to_space_3d, per_stage, space_to_depth_3d, xavier_init_)
+                              decoder_3d_options, depth_to_space_3d, per_stage, space_to_depth_3d, subvoxel_factor,
+                              xavier_init_)
 
 VALID_IN_CHANNELS = (1, 2, 4)
 GRID = 32
@@ -47,7 +48,7 @@ class RNet(nn.Module):
                  bottleneck_channels: int = 512, **decoder: Unpack[Decoder3dOptions]) -> None:
         super().__init__()
         opts = decoder_3d_options("RNet", decoder)
-        subvoxel = opts["subvoxel"]
+        subvoxel = subvoxel_factor(opts["subvoxel"], "RNet", allowed=(1, 2)) == 2
         if in_channels not in VALID_IN_CHANNELS:
             raise ValueError(f"RNet in_channels must be one of {VALID_IN_CHANNELS} ([V], [V,H] or "
                              f"[V,H,V(1-H),H(1-V)]), got {in_channels}")

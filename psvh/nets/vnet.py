@@ -15,7 +15,7 @@ import torch
 from torch import nn
 
 from psvh.nets.blocks import (Decoder3dOptions, UpBlock3d, activation, decoder_3d_head, decoder_3d_options,
-                              depth_to_space_3d, per_stage, xavier_init_)
+                              depth_to_space_3d, per_stage, subvoxel_factor, xavier_init_)
 from psvh.nets.encoder import build_encoder
 
 
@@ -27,19 +27,20 @@ class VoxelDecoder(nn.Module):
         channels: channels at 4³, 8³, 16³, 32³ (paper 256, 128, 64, 32).
         **options: :class:`~psvh.nets.blocks.Decoder3dOptions` (``block_convs``, ``head_channels``,
             ``head_convs``, ``subvoxel``). With ``subvoxel`` there is no 32³ stage: ``channels`` and
-            ``block_convs`` stop at 16³ (three and two entries). Multi-channel 32³ maps cost memory traffic,
-            not arithmetic, on a CPU: without them the decoder does more FLOPs in less time.
+            ``block_convs`` stop at 16³ (three and two entries), or at 8³ with ``subvoxel=4`` (two and one:
+            64 logits per 8³ cell). Multi-channel 32³ maps cost memory traffic, not arithmetic, on a CPU:
+            without them the decoder does more FLOPs in less time.
     """
 
     def __init__(self, feature_dim: int = 1024, channels: Sequence[int] = (256, 128, 64, 32),
                  **options: Unpack[Decoder3dOptions]) -> None:
         super().__init__()
         opts = decoder_3d_options("VoxelDecoder", options)
-        subvoxel = opts["subvoxel"]
-        ups = 2 if subvoxel else 3
+        factor = subvoxel_factor(opts["subvoxel"], "VoxelDecoder")
+        ups = {1: 3, 2: 2, 4: 1}[factor]  # up-blocks after 4³: to 32³, 16³ or 8³
         channels = per_stage(channels, ups + 1, "decoder channels")
         convs = per_stage(opts["block_convs"], ups, "block_convs")
-        self.channels, self.subvoxel = channels, subvoxel
+        self.channels, self.factor = channels, factor
         # The 4³ valid transposed conv of a 1³ input is exactly a linear layer to 4³×C (a faster GEMM).
         self.fc = nn.Linear(feature_dim, channels[0] * 64)
         self.act = activation()
@@ -49,7 +50,7 @@ class VoxelDecoder(nn.Module):
     def forward(self, feature: torch.Tensor) -> torch.Tensor:
         x = self.act(self.fc(feature)).view(feature.shape[0], self.channels[0], 4, 4, 4)
         logits = self.out(self.head(self.ups(x)))
-        return depth_to_space_3d(logits) if self.subvoxel else logits
+        return depth_to_space_3d(logits, self.factor) if self.factor > 1 else logits
 
 
 class VNet(nn.Module):

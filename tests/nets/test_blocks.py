@@ -8,7 +8,7 @@ import torch
 
 from psvh.nets import RNet, VNet
 from psvh.nets.blocks import (DECODER_3D_DEFAULTS, decoder_3d_head, decoder_3d_options, depth_to_space_3d,
-                              space_to_depth_3d)
+                              space_to_depth_3d, subvoxel_factor)
 
 
 def test_space_to_depth_channel_order_by_hand() -> None:
@@ -47,6 +47,34 @@ def test_subvoxel_vnet_puts_each_cell_logit_on_its_own_voxel() -> None:
         for b in range(2):
             for c in range(2):
                 assert torch.all(logits[0, 0, a::2, b::2, c::2] == (a * 2 + b) * 2 + c)
+
+
+def test_subvoxel_4_vnet_puts_each_of_64_cell_logits_on_its_own_voxel() -> None:
+    net = VNet(encoder=dict(stem_channels=8, stem_kernel=5, stem_stride=2, stem_convs=0, linear_stem_and_plain=False,
+                            stage_channels=[8, 8, 8, 8, 8], stage_kinds=["none"] * 5, block_convs=1),
+               feature_dim=16, decoder_channels=[8, 8], block_convs=[0], head_channels=0, subvoxel=4)
+    assert net.decoder.out.out_channels == 64 and len(net.decoder.ups) == 1
+    with torch.no_grad():
+        net.decoder.out.weight.zero_()
+        net.decoder.out.bias.copy_(torch.arange(64.0))
+        logits = net(torch.rand(1, 3, 128, 128))
+    assert logits.shape == (1, 1, 32, 32, 32)
+    for a, b, c in [(0, 0, 0), (3, 0, 1), (1, 2, 3), (3, 3, 3)]:  # offset inside the 4³ block → channel (a·4 + b)·4 + c
+        assert torch.all(logits[0, 0, a::4, b::4, c::4] == (a * 4 + b) * 4 + c)
+    with pytest.raises(ValueError, match="channels needs 2 entries"):
+        VNet(decoder_channels=[8, 8, 8], block_convs=[0], subvoxel=4)
+
+
+@pytest.mark.parametrize("value, factor", [(False, 1), (True, 2), (1, 1), (2, 2), (4, 4)])
+def test_subvoxel_factor_reads_bools_and_block_edges(value, factor) -> None:
+    assert subvoxel_factor(value, "test") == factor
+
+
+def test_subvoxel_factor_rejects_other_edges_naming_the_net() -> None:
+    with pytest.raises(ValueError, match=r"VoxelDecoder: subvoxel=3"):
+        VNet(subvoxel=3)
+    with pytest.raises(ValueError, match=r"RNet: subvoxel=4; use false, true \(= 2\) or one of \[1, 2\]"):
+        RNet(subvoxel=4)
 
 
 def test_subvoxel_rnet_sees_every_voxel_of_its_maps() -> None:

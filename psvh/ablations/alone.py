@@ -1,0 +1,50 @@
+"""One sub-net trained alone as stage 1 trains it: the loop behind the single-net probes
+(:mod:`psvh.ablations.snet_probe`, :mod:`psvh.ablations.vnet_probe`).
+
+Stage 1's three nets have separate losses and optimiser groups (:class:`psvh.stages.CoarseStage`), so one of them
+can be trained without the others: Adam at ``training.coarse.module.lr.<net>``, its step milestones scaled to the
+probe's length, ``gamma``, on the train loader of the data module (its batch, augmentation and backgrounds), in
+float32. What is measured, and when, is the caller's.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+
+import torch
+
+
+def train_alone(net: torch.nn.Module, net_name: str, cfg, dm, loss_of: Callable[[torch.nn.Module, dict], torch.Tensor],
+                steps: int, on_step: Callable[[int, torch.Tensor], None] | None = None,
+                pause_at: Iterable[int] = ()) -> float:
+    """Train ``net`` (``cfg.model.<net_name>``, already built) for ``steps`` steps on ``dm``'s train loader
+    (``dm`` set up) with ``loss_of(net, batch)``; ``on_step(step, loss)`` after every step. Returns the training
+    time in seconds, without the time ``on_step`` spends at the steps in ``pause_at`` (where it measures)."""
+    module = cfg.training.coarse.module
+    scale = steps / int(cfg.training.coarse.max_steps)
+    optimiser = torch.optim.Adam(net.parameters(), lr=float(module.lr[net_name]))
+    schedule = torch.optim.lr_scheduler.MultiStepLR(
+        optimiser, [round(m * scale) for m in module.milestones[net_name]], float(module.gamma))
+    pauses = set(pause_at)
+    loader, epoch, step, paused = dm.train_dataloader(), 0, 0, 0.0
+    net.train()
+    started = time.perf_counter()
+    while step < steps:
+        loader.sampler.set_epoch(epoch)
+        for batch in loader:
+            loss = loss_of(net, batch)
+            optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            optimiser.step()
+            schedule.step()
+            step += 1
+            if on_step is not None:
+                pause = time.perf_counter()
+                on_step(step, loss.detach())
+                if step in pauses:
+                    paused += time.perf_counter() - pause
+            if step == steps:
+                break
+        epoch += 1
+    return time.perf_counter() - started - paused
