@@ -124,7 +124,7 @@ def test_vnet_probe_iou_of_an_all_occupied_grid_is_each_shapes_volume_share(tiny
     for i in range(len(test)):
         item = test[i]
         shares.setdefault(int(item["category"]), []).append(float((item["voxels"] >= 0.5).float().mean()))
-    mean, per_category = vnet_probe.test_iou(_Full(), dm)
+    mean, per_category = vnet_probe.iou_on_test_split(_Full(), dm)
     by_hand = [float(np.mean(shares[c])) for c in sorted(shares)]
     assert per_category == pytest.approx(by_hand, abs=1e-6)
     assert mean == pytest.approx(float(np.mean(by_hand)), abs=1e-6)

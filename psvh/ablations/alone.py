@@ -4,7 +4,8 @@
 Stage 1's three nets have separate losses and optimiser groups (:class:`psvh.stages.CoarseStage`), so one of them
 can be trained without the others: Adam at ``training.coarse.module.lr.<net>``, its step milestones scaled to the
 probe's length, ``gamma``, on the train loader of the data module (its batch, augmentation and backgrounds), in
-float32. What is measured, and when, is the caller's.
+float32. What is measured, and when, is the caller's; :func:`row_basics` gives the columns every such probe's row
+shares.
 """
 
 from __future__ import annotations
@@ -13,6 +14,10 @@ import time
 from collections.abc import Callable, Iterable
 
 import torch
+from hydra.utils import instantiate
+
+from psvh.nets.summary import forward_flops
+from psvh.precision import cpu_name
 
 
 def train_alone(net: torch.nn.Module, net_name: str, cfg, dm, loss_of: Callable[[torch.nn.Module, dict], torch.Tensor],
@@ -48,3 +53,16 @@ def train_alone(net: torch.nn.Module, net_name: str, cfg, dm, loss_of: Callable[
                 break
         epoch += 1
     return time.perf_counter() - started - paused
+
+
+def row_basics(name: str | None, overrides: list[str], steps: int, train_s: float, net: torch.nn.Module,
+               net_cfg) -> dict:
+    """The columns a single-net probe row shares: its name (default: the overrides, or "baseline"), overrides,
+    steps, training seconds, the net's parameters and forward GFLOPs per 128² image (``net_cfg`` built on the
+    meta device, so nothing is computed), and the CPU."""
+    with torch.device("meta"):
+        meta = instantiate(net_cfg)
+    return {"name": name or (" ".join(overrides) if overrides else "baseline"), "overrides": " ".join(overrides),
+            "steps": steps, "train_s": round(train_s), "params": sum(p.numel() for p in net.parameters()),
+            "gflops": round(forward_flops(meta, [torch.zeros(1, 3, 128, 128, device="meta")]) / 1e9, 3),
+            "cpu": cpu_name()}

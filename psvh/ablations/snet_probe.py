@@ -30,14 +30,12 @@ import numpy as np
 import torch
 from hydra.utils import instantiate
 
-from psvh.ablations.alone import train_alone
+from psvh.ablations.alone import row_basics, train_alone
 from psvh.ablations.driver import REAL_R2N2, real_categories
 from psvh.ablations.probe import append_row
 from psvh.compose import compose_config, output_root
 from psvh.data.backgrounds import load_backgrounds
 from psvh.data.dataset import R2N2Views
-from psvh.nets.summary import forward_flops
-from psvh.precision import cpu_name
 from psvh.stages.losses import occupancy_bce
 
 SETS = ("emb_white", "emb_train", "emb_heldout", "real_white", "real_heldout")
@@ -136,13 +134,8 @@ def main(argv: list[str] | None = None) -> int:
     if real_root is None:
         print(f"{args.real_root} is absent: measuring the embedded test split only", flush=True)
     figures = measure(snet, dm, real_root, args.images, int(cfg.seed))
-    with torch.device("meta"):
-        meta = instantiate(cfg.model.snet)
-    name = args.name or (" ".join(overrides) if overrides else "baseline")
-    new = {"name": name, "overrides": " ".join(overrides), "steps": steps, "train_s": round(train_s),
-           "params": sum(p.numel() for p in snet.parameters()),
-           "gflops": round(forward_flops(meta, [torch.zeros(1, 3, 128, 128, device="meta")]) / 1e9, 3),
-           **{k: round(v, 4) for k, v in figures.items()}, "cpu": cpu_name()}
+    new = {**row_basics(args.name, overrides, steps, train_s, snet, cfg.model.snet),
+           **{k: round(v, 4) for k, v in figures.items()}}
     out = (args.out or output_root() / "probe").resolve()
     rows = append_row(out, new, columns=COLUMNS, stem="snet_probe", render=markdown)
     print(markdown(rows))

@@ -26,19 +26,17 @@ from pathlib import Path
 import torch
 from hydra.utils import instantiate
 
-from psvh.ablations.alone import train_alone
+from psvh.ablations.alone import row_basics, train_alone
 from psvh.ablations.probe import append_row
 from psvh.compose import compose_config, output_root
 from psvh.evaluation.metrics import R2N2_VOXEL_THRESHOLD, VoxelIoU
 from psvh.nets.blocks import channels_last_
-from psvh.nets.summary import forward_flops
-from psvh.precision import cpu_name
 from psvh.stages.losses import occupancy_bce
 
 COLUMNS = ["name", "overrides", "steps", "train_s", "params", "gflops", "iou", "per_category", "curve", "cpu"]
 
 
-def test_iou(vnet: torch.nn.Module, dm, batch_limit: int | None = None) -> tuple[float, list[float]]:
+def iou_on_test_split(vnet: torch.nn.Module, dm, batch_limit: int | None = None) -> tuple[float, list[float]]:
     """V's IoU at 0.4 on ``dm``'s test split: (mean of the per-category means, per-category means in the data's
     category order)."""
     metric = VoxelIoU(len(dm.category_names), [R2N2_VOXEL_THRESHOLD])
@@ -68,7 +66,7 @@ def train_vnet(cfg, steps: int, at: list[int], batch_limit: int | None = None):
 
     def measure_at(step: int, loss: torch.Tensor) -> None:
         if step in pauses:
-            curve.append((step, test_iou(vnet, dm, batch_limit)[0]))
+            curve.append((step, iou_on_test_split(vnet, dm, batch_limit)[0]))
             print(f"step {step}/{steps}: voxel BCE {loss.item():.4f}, test IoU {curve[-1][1]:.4f}", flush=True)
 
     train_s = train_alone(vnet, "vnet", cfg, dm, lambda net, batch: occupancy_bce(net(batch["image"]),
@@ -109,16 +107,10 @@ def main(argv: list[str] | None = None) -> int:
     if any(s < 1 or s > steps for s in at):
         parser.error(f"--at {args.at}: every step must lie in 1..{steps}")
     vnet, dm, train_s, curve = train_vnet(cfg, steps, at, args.test_batches)
-    iou, per_category = test_iou(vnet, dm, args.test_batches)
-    with torch.device("meta"):
-        meta = instantiate(cfg.model.vnet)
-    name = args.name or (" ".join(overrides) if overrides else "baseline")
-    new = {"name": name, "overrides": " ".join(overrides), "steps": steps, "train_s": round(train_s),
-           "params": sum(p.numel() for p in vnet.parameters()),
-           "gflops": round(forward_flops(meta, [torch.zeros(1, 3, 128, 128, device="meta")]) / 1e9, 3),
-           "iou": round(iou, 4),
+    iou, per_category = iou_on_test_split(vnet, dm, args.test_batches)
+    new = {**row_basics(args.name, overrides, steps, train_s, vnet, cfg.model.vnet), "iou": round(iou, 4),
            "per_category": " ".join(f"{c} {v:.3f}" for c, v in zip(dm.category_names, per_category)),
-           "curve": " ".join(f"{s}: {v:.4f}" for s, v in curve), "cpu": cpu_name()}
+           "curve": " ".join(f"{s}: {v:.4f}" for s, v in curve)}
     out = (args.out or output_root() / "probe").resolve()
     rows = append_row(out, new, columns=COLUMNS, stem="vnet_probe", render=markdown)
     print(markdown(rows))
