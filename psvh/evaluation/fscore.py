@@ -28,7 +28,8 @@ One sample at threshold ``t``:
    F = 2PR / (P + R), 0 where P + R = 0. A prediction with no surface (nothing ≥ t) scores 0 against a non-empty
    GT and vice versa; both empty scores 1, mirroring IoU's both-empty rule.
 
-Computed on the CPU in float64, the samples of a batch on torch's intra-op threads (:func:`_pool`). Only "is
+Computed on the CPU in float64, the samples of a batch in as many worker processes as torch has intra-op threads
+(:func:`_workers`). Only "is
 some point within ``distance``?" is asked, never the nearest one: the GT points are hashed into cells of side
 ≥ ``distance`` and every (prediction, GT) pair in neighbouring cells is tested once, which answers P and R together (the values are those of ``scipy.spatial.cKDTree`` queries both
 ways, bit for bit: ``tests/evaluation/test_fscore.py``). Per sample, the GT surface and its cells are built
@@ -44,8 +45,10 @@ torchmetrics squeezes 1-element results, so read ``per_category`` as ``.reshape(
 from __future__ import annotations
 
 import functools
+import multiprocessing
+import sys
 from collections.abc import Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor
 from typing import NamedTuple
 
 import numpy as np
@@ -226,17 +229,45 @@ def fscore_of_points(pred: np.ndarray, gt: np.ndarray, distance: float = FSCORE_
     return _fscore(np.asarray(pred, np.float64), _reference(np.asarray(gt, np.float64), distance), len(gt), distance)
 
 
+def _scores(probs: np.ndarray, packed_gts: Sequence[bytes], thresholds: np.ndarray, num_points: int, seed: int,
+            distance: float) -> np.ndarray:
+    """(b, T) float64 F-scores of ``probs`` (b, D, D, D) against the packed GT grids, in this process. Thresholds
+    compare in ``probs``' dtype (``thresholds`` has it), as :func:`psvh.evaluation.per_sample_iou` does."""
+    b, D = probs.shape[0], probs.shape[-1]
+    out = np.zeros((b, len(thresholds)))
+    if len(set(packed_gts)) <= _cached_reference.cache_info().maxsize:
+        # each GT's cells once, in order (views of a model share them); more GTs than the cache holds would
+        # evict each other, and then they are rarely shared anyway
+        for packed_gt in dict.fromkeys(packed_gts):
+            _cached_reference(packed_gt, D, num_points, seed, distance)
+    for i in range(b):
+        num_gt = len(_cached_surface(packed_gts[i], D, num_points, seed))
+        reference = _cached_reference(packed_gts[i], D, num_points, seed, distance)
+        previous, score = None, 0.0
+        for j, t in enumerate(thresholds):
+            occupied = probs[i] >= t
+            if previous is None or not np.array_equal(occupied, previous):   # same occupancy → same score
+                pred = _cached_surface(np.packbits(occupied).tobytes(), D, num_points, seed)
+                score = _fscore(pred, reference, num_gt, distance)
+                previous = occupied
+            out[i, j] = score
+    return out
+
+
 @functools.lru_cache(maxsize=None)
-def _executor(workers: int) -> ThreadPoolExecutor:
-    return ThreadPoolExecutor(workers, thread_name_prefix="fscore")
+def _executor(workers: int) -> ProcessPoolExecutor:
+    # fork on Linux (as DataLoader workers): the workers run numpy and scikit-image only, never torch or CUDA, and
+    # fork needs no `if __name__ == "__main__":` guard in the caller's script, which spawn would re-run
+    method = "fork" if sys.platform.startswith("linux") else "spawn"
+    return ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context(method))
 
 
-def _pool() -> ThreadPoolExecutor:
-    """Threads for the per-sample work, as many as torch's intra-op threads, so that the test epoch does not score
-    on one core while the others wait. How much of the work releases the GIL is not measured: a whole `make run`
-    evaluation went from 219 to 201 s on 2 cores. Every sample's score is computed alone, so the result does not
-    depend on the thread count."""
-    return _executor(max(1, torch.get_num_threads()))
+def _workers() -> int:
+    """Processes for the per-sample work, as many as torch's intra-op threads: while the test epoch scores a batch,
+    the forward's threads wait, so the scoring may use their cores. Processes, not threads: marching cubes and
+    numpy's many small operations hold the GIL (threads gave 1.2× on 2 cores; processes about 2×). Every sample's
+    score is computed alone, so the result does not depend on the count; 1 scores in this process."""
+    return max(1, torch.get_num_threads())
 
 
 def fscore_per_sample(probs: Tensor, target: Tensor, thresholds: Tensor | Sequence[float] = DEFAULT_VOXEL_THRESHOLDS,
@@ -245,7 +276,9 @@ def fscore_per_sample(probs: Tensor, target: Tensor, thresholds: Tensor | Sequen
     """F-score@``distance`` of every sample at every threshold (see the module docstring).
 
     probs: (B, 1, D, D, D) or (B, D, D, D) occupancy probabilities, indexed [x, y, z]; target: same shape, binary;
-    thresholds: (T,); distance: in units of the grid's side. Returns (B, T) float64 on the CPU.
+    thresholds: (T,); distance: in units of the grid's side. Returns (B, T) float64 on the CPU. With several
+    :func:`_workers`, the batch is cut into that many runs of consecutive samples (views of a model stay
+    together), each scored in a worker process.
     """
     _check_spatial(probs, target, 3, "probs")
     if probs.shape[-1] != probs.shape[-2] or probs.shape[-2] != probs.shape[-3]:
@@ -258,31 +291,17 @@ def fscore_per_sample(probs: Tensor, target: Tensor, thresholds: Tensor | Sequen
     probs = probs.detach().to("cpu").reshape(B, D, D, D)
     gt = (target.detach().to("cpu").reshape(B, D, D, D).to(probs.dtype) >= 0.5).numpy()
     packed_gts = [np.packbits(gt[i]).tobytes() for i in range(B)]
-
-    def reference_of(packed_gt: bytes) -> None:
-        _cached_reference(packed_gt, D, num_points, seed, distance)
-
-    def scores_of(i: int) -> np.ndarray:
-        num_gt = len(_cached_surface(packed_gts[i], D, num_points, seed))
-        reference = _cached_reference(packed_gts[i], D, num_points, seed, distance)
-        row, previous, score = np.zeros(thr.numel()), None, 0.0
-        for j, t in enumerate(thr):
-            occupied = (probs[i] >= t).numpy()
-            if previous is None or not np.array_equal(occupied, previous):   # same occupancy → same score
-                pred = _cached_surface(np.packbits(occupied).tobytes(), D, num_points, seed)
-                score = _fscore(pred, reference, num_gt, distance)
-                previous = occupied
-            row[j] = score
-        return row
-
-    pool = _pool()
-    unique = list(dict.fromkeys(packed_gts))
-    if len(unique) <= _cached_reference.cache_info().maxsize:
-        # each GT once (the views of a model share it) before the samples, so that no two threads build the same
-        # one; more GTs than the cache holds would evict each other, and then they are rarely shared anyway
-        list(pool.map(reference_of, unique))
-    out = np.stack(list(pool.map(scores_of, range(B)))) if B else np.zeros((0, thr.numel()))
-    return torch.from_numpy(out)
+    if probs.dtype == torch.bfloat16:  # numpy has no bfloat16; float32 holds its values (and thresholds) exactly
+        probs, thr = probs.float(), thr.float()
+    probs, thr = probs.numpy(), thr.numpy()
+    workers = min(_workers(), B)
+    if workers <= 1:
+        out = _scores(probs, packed_gts, thr, num_points, seed, distance) if B else np.zeros((0, len(thr)))
+        return torch.from_numpy(out)
+    cuts = np.linspace(0, B, workers + 1).round().astype(int)
+    jobs = [_executor(workers).submit(_scores, probs[a:b], packed_gts[a:b], thr, num_points, seed, distance)
+            for a, b in zip(cuts[:-1], cuts[1:])]
+    return torch.from_numpy(np.concatenate([job.result() for job in jobs]))
 
 
 # ----------------------------------------------------------------------------------------------- metric

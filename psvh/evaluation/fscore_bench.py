@@ -4,11 +4,14 @@ Prints CPU time (``time.process_time``, so other work on the machine inflates it
 
 * :func:`~psvh.evaluation.fscore.fscore_per_sample` per grid at the 4 thresholds, once with the views of a model
   sharing its GT grid (as in the test split) and once with a GT of its own per grid;
-* :class:`~psvh.evaluation.evaluator.Evaluator` per test image, V and V⁺, with and without F-score.
+* :class:`~psvh.evaluation.evaluator.Evaluator` per test image, V and V⁺, with and without F-score;
+* wall time of ``fscore_per_sample`` per grid (views sharing a GT) in this process and in ``--workers`` worker
+  processes (default: torch's thread count when the bench starts), as the test epoch scores a batch.
 
 Shapes like a trained net's on the embedded data: 32³ GT = unions of three random ellipsoids, V = the GT blurred
 (σ 0.8–1.6 voxel) plus Gaussian noise (σ 0.08), V⁺ = 1.1 · V clipped. Best of ``--repeats`` passes, the caches
-emptied before each. Single-threaded (``torch.set_num_threads(1)``), as the evaluation's F-score is.
+emptied before each. The CPU times are single-process (``torch.set_num_threads(1)``, so no worker processes,
+whose time ``process_time`` would not see).
 """
 
 from __future__ import annotations
@@ -56,12 +59,31 @@ def best_cpu_ms(fn, count: int, repeats: int) -> float:
     return best / count * 1000
 
 
+def best_wall_ms(fn, count: int, repeats: int, threads: int) -> float:
+    """Best wall time of ``fn()`` with ``threads`` torch threads (= F-score worker processes), per item, in ms; the
+    worker pool is started by a first, untimed call."""
+    torch.set_num_threads(threads)
+    fn()
+    best = float("inf")
+    for _ in range(repeats):
+        fscore._cached_surface.cache_clear()
+        fscore._cached_reference.cache_clear()
+        start = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - start)
+    torch.set_num_threads(1)
+    return best / count * 1000
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--models", type=int, default=4)
     parser.add_argument("--views", type=int, default=16)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--workers", type=int, default=torch.get_num_threads(),
+                        help="worker processes for the wall-time figure (default: torch's thread count)")
     args = parser.parse_args(argv)
+    threads = torch.get_num_threads()
     torch.set_num_threads(1)
     n = args.models * args.views
     coarse, gt = shapes(args.models, args.views)
@@ -80,12 +102,19 @@ def main(argv: list[str] | None = None) -> dict:
            "grid_ms_gt_shared": best_cpu_ms(lambda: fscore.fscore_per_sample(coarse, gt), n, args.repeats),
            "grid_ms_gt_own": best_cpu_ms(lambda: fscore.fscore_per_sample(own_coarse, own_gt), n, args.repeats),
            "image_ms_evaluator_without": best_cpu_ms(lambda: evaluate(False), n, args.repeats),
-           "image_ms_evaluator_with": best_cpu_ms(lambda: evaluate(True), n, args.repeats)}
+           "image_ms_evaluator_with": best_cpu_ms(lambda: evaluate(True), n, args.repeats),
+           "workers": args.workers,
+           "grid_wall_ms_in_process": best_wall_ms(lambda: fscore.fscore_per_sample(coarse, gt), n, args.repeats, 1),
+           "grid_wall_ms_workers": best_wall_ms(lambda: fscore.fscore_per_sample(coarse, gt), n, args.repeats,
+                                                args.workers)}
+    torch.set_num_threads(threads)
     print(f"{out['cpu']}, {n} grids of 32³, 4 thresholds, {fscore.FSCORE_NUM_POINTS} points, CPU time:\n"
           f"  fscore_per_sample: {out['grid_ms_gt_shared']:.1f} ms per grid ({args.views} views per GT), "
           f"{out['grid_ms_gt_own']:.1f} ms (a GT per grid)\n"
           f"  Evaluator, V and V⁺: {out['image_ms_evaluator_with']:.1f} ms per image with F-score, "
-          f"{out['image_ms_evaluator_without']:.1f} ms without")
+          f"{out['image_ms_evaluator_without']:.1f} ms without\n"
+          f"  wall time per grid: {out['grid_wall_ms_in_process']:.1f} ms in this process, "
+          f"{out['grid_wall_ms_workers']:.1f} ms in {args.workers} worker processes")
     return out
 
 

@@ -10,14 +10,16 @@ from torch import Tensor
 
 from psvh.model import NETS
 from psvh.stages.module import ReconstructionModule
-from psvh.stages.optim import adam_per_net
+from psvh.stages.optim import SCHEDULES, adam_per_net
 
 
 class TrainingStage(ReconstructionModule):
     """Args (besides :class:`ReconstructionModule`'s):
         lr: learning rate per optimised net (``training.<stage>.module.lr.<net>``).
         milestones: steps per net at which its lr is multiplied by ``gamma``.
-        gamma: lr factor at each milestone.
+        gamma: lr factor at each milestone (``schedule="step"``), or the final lr factor of ``"cosine"``.
+        schedule: ``step`` (the paper's: ÷ 1/gamma at each milestone) or ``cosine`` (every net's lr decays along
+            half a cosine to gamma × lr at the stage's ``max_steps``; milestones are not read).
         trains: the nets optimised, in parameter-group order (the stage file's ``trains``; None: the class's
             :attr:`default_trains`). The others are frozen: no gradients, and eval mode while training (their
             BatchNorm statistics stay those of the stage that trained them).
@@ -26,9 +28,12 @@ class TrainingStage(ReconstructionModule):
     default_trains: tuple[str, ...] = NETS
 
     def __init__(self, *args, lr: Mapping[str, float], milestones: Mapping[str, Sequence[int]] | None = None,
-                 gamma: float = 0.1, trains: Sequence[str] | None = None, **kwargs):
+                 gamma: float = 0.1, schedule: str = "step", trains: Sequence[str] | None = None, **kwargs):
         super().__init__(*args, **kwargs)
-        self.lr, self.milestones, self.gamma = dict(lr), dict(milestones or {}), gamma
+        if schedule not in SCHEDULES:
+            raise ValueError(f"stage '{self.stage_name}': schedule must be one of {SCHEDULES}, got {schedule!r} "
+                             f"(training.<stage>.module.schedule)")
+        self.lr, self.milestones, self.gamma, self.schedule = dict(lr), dict(milestones or {}), gamma, schedule
         self.trains = tuple(self.default_trains if trains is None else trains)
         unknown = [n for n in self.trains if n not in NETS]
         if unknown:
@@ -45,7 +50,9 @@ class TrainingStage(ReconstructionModule):
             getattr(self.model, name).eval()
 
     def configure_optimizers(self):
-        return adam_per_net({n: getattr(self.model, n) for n in self.trains}, self.lr, self.milestones, self.gamma)
+        total = self.trainer.max_steps if self.schedule == "cosine" else None
+        return adam_per_net({n: getattr(self.model, n) for n in self.trains}, self.lr, self.milestones, self.gamma,
+                            schedule=self.schedule, total_steps=total)
 
     def check_finite(self, losses: dict[str, Tensor]) -> None:
         """Stop with the stage, step and loss term named when a loss is not finite (never checkpoint NaN).

@@ -273,10 +273,10 @@ def test_input_checks():
         VoxelFScore(2).update(probs + 1, target, torch.tensor([0, 1]))
 
 
-def test_threads_change_no_score():
-    """fscore_per_sample scores samples on torch's intra-op thread count: 1 or 3 threads, a batch whose views
-    share GTs or not, one with more GTs than the reference cache holds (no pre-built GTs), and each sample
-    alone give the same scores bit for bit (the caches cleared between)."""
+def test_worker_processes_change_no_score():
+    """fscore_per_sample scores samples in as many processes as torch's intra-op threads: 1 (in this process) or
+    3 worker processes, a batch whose views share GTs or not, one with more GTs than the reference cache holds
+    (no pre-built GTs), and each sample alone give the same scores bit for bit (the caches cleared between)."""
     from psvh.evaluation import fscore
 
     probs, gt = shapes(3, 4)                            # 12 grids, 4 views per GT

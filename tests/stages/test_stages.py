@@ -3,7 +3,9 @@ trains, what R-Net sees, which hull it gets, loss checks and the per-net optimis
 
 from __future__ import annotations
 
+import math
 import warnings
+from types import SimpleNamespace
 
 import pytest
 import torch
@@ -227,6 +229,28 @@ def test_per_net_learning_rates_and_milestones(make_module):
         assert lrs() == pytest.approx(dict(zip(("vnet", "snet", "pnet"), expected[step]))), step
         opt.step()
         sched.step()
+
+
+def test_cosine_schedule_decays_every_net_to_gamma_at_max_steps(make_module):
+    """schedule=cosine: lr·(γ + (1 − γ)·½(1 + cos(π·step/max_steps))), milestones not read; by hand for 4 steps,
+    γ = 0.1: factors 1, 0.1 + 0.45·(1 + √½), 0.55, 0.1 + 0.45·(1 − √½), 0.1, and 0.1 after the end."""
+    module = make_module("coarse", "+training.coarse.module.schedule=cosine", "training.coarse.module.gamma=0.1",
+                         "training.coarse.module.lr={vnet: 2e-3, snet: 1e-3, pnet: 1e-3}")
+    module._trainer = SimpleNamespace(max_steps=4)  # the schedule's length is the stage's max_steps
+    optim = module.configure_optimizers()
+    opt, sched = optim["optimizer"], optim["lr_scheduler"]["scheduler"]
+    root_half = math.sqrt(0.5)
+    factors = [1.0, 0.1 + 0.45 * (1 + root_half), 0.55, 0.1 + 0.45 * (1 - root_half), 0.1, 0.1]
+    for step, factor in enumerate(factors):
+        lrs = {g["name"]: g["lr"] for g in opt.param_groups}
+        assert lrs == pytest.approx({"vnet": 2e-3 * factor, "snet": 1e-3 * factor, "pnet": 1e-3 * factor}), step
+        opt.step()
+        sched.step()
+
+
+def test_unknown_schedule_is_a_clear_error(make_module):
+    with pytest.raises(ValueError, match=r"stage 'coarse': schedule must be one of \('step', 'cosine'\), got 'linear'"):
+        make_module("coarse", "+training.coarse.module.schedule=linear")
 
 
 def test_refine_and_finetune_optimise_their_nets(make_module):
