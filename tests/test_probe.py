@@ -143,3 +143,32 @@ def test_vnet_probe_trains_measures_and_writes_its_row(tiny_overrides, tmp_path)
     assert "| tiny |" in (tmp_path / "vnet_probe.md").read_text()
     with pytest.raises(SystemExit):
         vnet_probe.main(["--steps", "3", "--at", "4", "--out", str(tmp_path), *overrides])
+
+
+class _Loader(list):
+    """Batches in a list, with the sampler hook ``train_alone`` calls each epoch."""
+
+    class sampler:  # noqa: N801 (the DataLoader attribute's name)
+        @staticmethod
+        def set_epoch(epoch: int) -> None:
+            pass
+
+
+@pytest.mark.parametrize("schedule, lrs", [
+    ("step", [1.0, 1.0, 0.1, 0.1]),               # the milestone at stage step 4 of 8, scaled to 2 of 4 steps
+    ("cosine", [1.0, 0.1 + 0.45 * (1 + 0.5 ** 0.5), 0.55, 0.1 + 0.45 * (1 - 0.5 ** 0.5)]),
+])
+def test_train_alone_follows_the_stage_schedule(schedule, lrs):
+    """A lone net trained as stage 1 would train it: with loss = w (gradient 1 at every step) Adam moves w by
+    the step's lr each step, so after 4 steps w has moved by the sum of the schedule's lrs (by hand above)."""
+    from omegaconf import OmegaConf
+
+    from psvh.ablations.alone import train_alone
+
+    cfg = OmegaConf.create({"training": {"coarse": {"max_steps": 8, "module": {
+        "lr": {"vnet": 1.0}, "milestones": {"vnet": [4]}, "gamma": 0.1, "schedule": schedule}}}})
+    net = torch.nn.Linear(1, 1, bias=False)
+    torch.nn.init.zeros_(net.weight)
+    dm = type("DataModule", (), {"train_dataloader": lambda self: _Loader([{}] * 3)})()
+    train_alone(net, "vnet", cfg, dm, lambda n, batch: n.weight.sum(), steps=4)
+    assert float(net.weight.detach()) == pytest.approx(-sum(lrs), rel=1e-6)

@@ -2,8 +2,9 @@
 (:mod:`psvh.ablations.snet_probe`, :mod:`psvh.ablations.vnet_probe`).
 
 Stage 1's three nets have separate losses and optimiser groups (:class:`psvh.stages.CoarseStage`), so one of them
-can be trained without the others: Adam at ``training.coarse.module.lr.<net>``, its step milestones scaled to the
-probe's length, ``gamma``, on the train loader of the data module (its batch, augmentation and backgrounds), in
+can be trained without the others: Adam at ``training.coarse.module.lr.<net>`` with the stage's schedule
+(:func:`psvh.stages.optim.adam_per_net`: its step milestones scaled to the probe's length, or a cosine over it),
+on the train loader of the data module (its batch, augmentation and backgrounds), in
 float32. What is measured, and when, is the caller's; :func:`row_basics` gives the columns every such probe's row
 shares.
 """
@@ -17,6 +18,7 @@ import torch
 from hydra.utils import instantiate
 
 from psvh.nets.summary import forward_flops
+from psvh.stages.optim import adam_per_net
 from psvh.precision import cpu_name
 
 
@@ -28,9 +30,10 @@ def train_alone(net: torch.nn.Module, net_name: str, cfg, dm, loss_of: Callable[
     time in seconds, without the time ``on_step`` spends at the steps in ``pause_at`` (where it measures)."""
     module = cfg.training.coarse.module
     scale = steps / int(cfg.training.coarse.max_steps)
-    optimiser = torch.optim.Adam(net.parameters(), lr=float(module.lr[net_name]))
-    schedule = torch.optim.lr_scheduler.MultiStepLR(
-        optimiser, [round(m * scale) for m in module.milestones[net_name]], float(module.gamma))
+    milestones = {net_name: [round(m * scale) for m in module.get("milestones", {}).get(net_name, ())]}
+    optim = adam_per_net({net_name: net}, {net_name: float(module.lr[net_name])}, milestones, float(module.gamma),
+                         schedule=module.get("schedule", "step"), total_steps=steps)
+    optimiser, schedule = optim["optimizer"], optim["lr_scheduler"]["scheduler"]
     pauses = set(pause_at)
     loader, epoch, step, paused = dm.train_dataloader(), 0, 0, 0.0
     net.train()
