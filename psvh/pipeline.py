@@ -138,12 +138,8 @@ def _run_stage_locked(cfg: DictConfig, stage: str, datamodule, upstream: Path | 
     checkpoint = ModelCheckpoint(dirpath=str(folder), filename="last", every_n_train_steps=every, save_top_k=-1,
                                  save_last=False, enable_version_counter=False, save_on_train_epoch_end=False)
     s = cfg.training[stage]
-    averaging = []
-    if s.get("ema_decay") is not None:
-        if not 0.0 <= float(s.ema_decay) < 1.0:
-            raise ConfigError(f"training.{stage}.ema_decay={s.ema_decay}: expected a decay in [0, 1) (e.g. 0.995), "
-                              "or null for no weight averaging")
-        averaging.append(EMAWeightAveraging(decay=float(s.ema_decay)))
+    decay = ema_decay(cfg, stage)
+    averaging = [] if decay is None else [EMAWeightAveraging(decay=decay)]
     trainer = build_trainer(cfg, stage, Path(cfg.paths.output_dir), int(s.max_steps),
                             min(int(s.val_check_interval), int(s.max_steps)), [*averaging, checkpoint])
     started = time.perf_counter()
@@ -234,6 +230,17 @@ def evaluation_datamodule(cfg: DictConfig, datamodule, **fields):
     return prepared_datamodule(merged)
 
 
+def ema_decay(cfg: DictConfig, stage: str) -> float | None:
+    """``training.<stage>.ema_decay`` checked: a decay in [0, 1), or None (no weight averaging)."""
+    value = cfg.training[stage].get("ema_decay")
+    if value is None:
+        return None
+    if not 0.0 <= float(value) < 1.0:
+        raise ConfigError(f"training.{stage}.ema_decay={value}: expected a decay in [0, 1) (e.g. 0.995), "
+                          "or null for no weight averaging")
+    return float(value)
+
+
 def run_pipeline(cfg: DictConfig) -> dict:
     """``+stage=X``: train the missing stages of X's chain, then evaluate the last one → metrics.json."""
     started = time.perf_counter()
@@ -247,8 +254,10 @@ def run_pipeline(cfg: DictConfig) -> dict:
     if is_rank_zero():
         out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
-    datamodule = prepared_datamodule(cfg.data)
     chain = stage_chain(cfg)
+    for stage in chain:  # settings of later stages checked before the first trains
+        ema_decay(cfg, stage)
+    datamodule = prepared_datamodule(cfg.data)
     checkpoints: dict[str, Path] = {}
     upstream = None
     if cfg.stage.name == "eval" and cfg.stage.get("ckpt"):  # a given checkpoint: evaluated, nothing trained

@@ -322,7 +322,8 @@ def test_ema_checkpoint_holds_the_average_of_the_steps_weights(tmp_path, compose
                                                                monkeypatch):
     """training.coarse.ema_decay=d: final.ckpt holds avg_1 = w_1, avg_k = d·avg_(k−1) + (1 − d)·w_k over
     the weights after each of the 3 steps (recorded), not the last step's; the key changes with the decay
-    and stays the old one without it; a decay outside [0, 1) is refused naming the setting."""
+    and stays the old one without it; a decay outside [0, 1), of any stage of the chain, is refused naming the
+    setting before anything is prepared or trained."""
     decay, steps = 0.6, 3
     args = ["+stage=coarse", "evaluate=false", "logger=none", "~callbacks.rerun", "~callbacks.lr_monitor",
             f"training.coarse.max_steps={steps}", f"training.coarse.val_check_interval={steps}"]
@@ -350,7 +351,9 @@ def test_ema_checkpoint_holds_the_average_of_the_steps_weights(tmp_path, compose
         torch.testing.assert_close(saved[k], expected, rtol=1e-6, atol=1e-7)
     assert any(not torch.allclose(saved[k], recorder.steps[-1][k]) for k in moved)
 
-    bad = compose_psvh(*tiny_overrides, *args, "training.coarse.ema_decay=1.0", output_root=tmp_path / "bad",
-                       output_dir=tmp_path / "bad" / "run")
-    with pytest.raises(pipeline.ConfigError, match=r"training\.coarse\.ema_decay=1\.0: expected a decay in \[0, 1\)"):
+    # a later stage's bad decay stops the run before anything trains or the data is generated
+    bad = compose_psvh(*tiny_overrides, "+stage=finetune", "training.finetune.ema_decay=1.0",
+                       output_root=tmp_path / "bad", output_dir=tmp_path / "bad" / "run")
+    monkeypatch.setattr(pipeline, "prepared_datamodule", lambda *a: pytest.fail("data prepared before the check"))
+    with pytest.raises(pipeline.ConfigError, match=r"training\.finetune\.ema_decay=1\.0: expected a decay in \[0, 1\)"):
         run_pipeline(bad)
