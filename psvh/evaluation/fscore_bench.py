@@ -47,32 +47,28 @@ def shapes(models: int, views: int, seed: int = 0, size: int = 32) -> tuple[torc
             torch.tensor(np.array(gts), dtype=torch.float32)[:, None])
 
 
-def best_cpu_ms(fn, count: int, repeats: int) -> float:
-    """Best CPU time of ``fn()`` over ``repeats`` passes, per item of ``count``, in ms (caches emptied first)."""
+def best_ms(fn, count: int, repeats: int, clock=time.process_time) -> float:
+    """Best time of ``fn()`` over ``repeats`` passes by ``clock`` (CPU time by default), per item of ``count``, in ms
+    (caches emptied first)."""
     best = float("inf")
     for _ in range(repeats):
         fscore._cached_surface.cache_clear()
         fscore._cached_reference.cache_clear()
-        start = time.process_time()
+        start = clock()
         fn()
-        best = min(best, time.process_time() - start)
+        best = min(best, clock() - start)
     return best / count * 1000
 
 
 def best_wall_ms(fn, count: int, repeats: int, threads: int) -> float:
-    """Best wall time of ``fn()`` with ``threads`` torch threads (= F-score worker processes), per item, in ms; the
-    worker pool is started by a first, untimed call."""
+    """:func:`best_ms` in wall time with ``threads`` torch threads (= F-score worker processes); the worker pool is
+    started by a first, untimed call."""
     torch.set_num_threads(threads)
-    fn()
-    best = float("inf")
-    for _ in range(repeats):
-        fscore._cached_surface.cache_clear()
-        fscore._cached_reference.cache_clear()
-        start = time.perf_counter()
+    try:
         fn()
-        best = min(best, time.perf_counter() - start)
-    torch.set_num_threads(1)
-    return best / count * 1000
+        return best_ms(fn, count, repeats, time.perf_counter)
+    finally:
+        torch.set_num_threads(1)
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -99,10 +95,10 @@ def main(argv: list[str] | None = None) -> dict:
         evaluator.results()
 
     out = {"cpu": cpu_name(), "grids": n,
-           "grid_ms_gt_shared": best_cpu_ms(lambda: fscore.fscore_per_sample(coarse, gt), n, args.repeats),
-           "grid_ms_gt_own": best_cpu_ms(lambda: fscore.fscore_per_sample(own_coarse, own_gt), n, args.repeats),
-           "image_ms_evaluator_without": best_cpu_ms(lambda: evaluate(False), n, args.repeats),
-           "image_ms_evaluator_with": best_cpu_ms(lambda: evaluate(True), n, args.repeats),
+           "grid_ms_gt_shared": best_ms(lambda: fscore.fscore_per_sample(coarse, gt), n, args.repeats),
+           "grid_ms_gt_own": best_ms(lambda: fscore.fscore_per_sample(own_coarse, own_gt), n, args.repeats),
+           "image_ms_evaluator_without": best_ms(lambda: evaluate(False), n, args.repeats),
+           "image_ms_evaluator_with": best_ms(lambda: evaluate(True), n, args.repeats),
            "workers": args.workers,
            "grid_wall_ms_in_process": best_wall_ms(lambda: fscore.fscore_per_sample(coarse, gt), n, args.repeats, 1),
            "grid_wall_ms_workers": best_wall_ms(lambda: fscore.fscore_per_sample(coarse, gt), n, args.repeats,
