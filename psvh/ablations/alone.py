@@ -11,8 +11,10 @@ shares.
 
 from __future__ import annotations
 
+import argparse
 import time
 from collections.abc import Callable, Iterable
+from pathlib import Path
 
 import torch
 from hydra.utils import instantiate
@@ -69,3 +71,14 @@ def row_basics(name: str | None, overrides: list[str], steps: int, train_s: floa
             "steps": steps, "train_s": round(train_s), "params": sum(p.numel() for p in net.parameters()),
             "gflops": round(forward_flops(meta, [torch.zeros(1, 3, 128, 128, device="meta")]) / 1e9, 3),
             "cpu": cpu_name()}
+
+
+def probe_parser(module: str, doc: str, stem: str, example: str) -> argparse.ArgumentParser:
+    """The command line every single-net probe shares: ``--name``, ``--steps``, ``--out`` (the probe adds its own;
+    config overrides are the unknown arguments)."""
+    parser = argparse.ArgumentParser(prog=f"python -m {module}", description=doc.split("\n\n")[0],
+                                     epilog=f"e.g. python -m {module} {example}")
+    parser.add_argument("--name", help="the row's name (default: the overrides, or 'baseline')")
+    parser.add_argument("--steps", type=int, help="training steps (default: training.coarse.max_steps)")
+    parser.add_argument("--out", type=Path, help=f"folder of {stem}.csv / .md (default <output_root>/probe)")
+    return parser

@@ -21,7 +21,6 @@ with the training time, S-Net's parameters and forward GFLOPs per image, the CPU
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -30,7 +29,7 @@ import numpy as np
 import torch
 from hydra.utils import instantiate
 
-from psvh.ablations.alone import row_basics, train_alone
+from psvh.ablations.alone import probe_parser, row_basics, train_alone
 from psvh.ablations.driver import REAL_R2N2, real_categories
 from psvh.ablations.probe import append_row
 from psvh.compose import compose_config, output_root
@@ -119,12 +118,8 @@ def markdown(rows: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m psvh.ablations.snet_probe", description=__doc__.split("\n\n")[0],
-                                     epilog="e.g. python -m psvh.ablations.snet_probe --name deep model/snet=cpu_deep")
-    parser.add_argument("--name", help="the row's name (default: the overrides, or 'baseline')")
-    parser.add_argument("--steps", type=int, help="training steps (default: training.coarse.max_steps)")
+    parser = probe_parser("psvh.ablations.snet_probe", __doc__, "snet_probe", "--name deep model/snet=cpu_deep")
     parser.add_argument("--images", type=int, default=200, help="embedded test views measured (default 200)")
-    parser.add_argument("--out", type=Path, help="folder of snet_probe.csv / .md (default <output_root>/probe)")
     parser.add_argument("--real-root", type=Path, default=REAL_R2N2, help="an R2N2 tree of real models")
     args, overrides = parser.parse_known_args(argv)
     cfg = compose_config(*overrides)

@@ -19,14 +19,12 @@ on a 2-core CPU (float32).
 
 from __future__ import annotations
 
-import argparse
 import sys
-from pathlib import Path
 
 import torch
 from hydra.utils import instantiate
 
-from psvh.ablations.alone import row_basics, train_alone
+from psvh.ablations.alone import probe_parser, row_basics, train_alone
 from psvh.ablations.probe import append_row
 from psvh.compose import compose_config, output_root
 from psvh.evaluation.metrics import R2N2_VOXEL_THRESHOLD, VoxelIoU
@@ -92,14 +90,10 @@ def markdown(rows: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m psvh.ablations.vnet_probe", description=__doc__.split("\n\n")[0],
-                                     epilog="e.g. python -m psvh.ablations.vnet_probe --name lr1e-3 "
-                                            "training.coarse.module.lr.vnet=1e-3")
-    parser.add_argument("--name", help="the row's name (default: the overrides, or 'baseline')")
-    parser.add_argument("--steps", type=int, help="training steps (default: training.coarse.max_steps)")
+    parser = probe_parser("psvh.ablations.vnet_probe", __doc__, "vnet_probe",
+                          "--name lr1e-3 training.coarse.module.lr.vnet=1e-3")
     parser.add_argument("--at", default="", help="also measure at these steps, comma-separated (e.g. 500,1000)")
     parser.add_argument("--test-batches", type=int, help="measure on the first N test batches only (default: all)")
-    parser.add_argument("--out", type=Path, help="folder of vnet_probe.csv / .md (default <output_root>/probe)")
     args, overrides = parser.parse_known_args(argv)
     cfg = compose_config(*overrides)
     steps = args.steps or int(cfg.training.coarse.max_steps)
