@@ -20,8 +20,8 @@ import torch
 from hydra.utils import instantiate
 
 from psvh.nets.summary import forward_flops
-from psvh.stages.optim import adam_per_net
 from psvh.precision import cpu_name
+from psvh.stages.optim import adam_per_net
 
 
 def train_alone(net: torch.nn.Module, net_name: str, cfg, dm, loss_of: Callable[[torch.nn.Module, dict], torch.Tensor],

@@ -33,7 +33,7 @@ Computed on the CPU in float64, the samples of a batch in as many worker process
 some point within ``distance``?" is asked, never the nearest one: the GT points are hashed into cells of side
 ≥ ``distance`` and every (prediction, GT) pair in neighbouring cells is tested once, which answers P and R together (the values are those of ``scipy.spatial.cKDTree`` queries both
 ways, bit for bit: ``tests/evaluation/test_fscore.py``). Per sample, the GT surface and its cells are built
-once (and reused across the views of a model, which share the grid, and across V and V⁺: a small cache keyed by
+once per process (and reused across the views of a model, which share the grid, and across V and V⁺: a small cache keyed by
 the grid), a prediction's surface once per threshold that changes the occupancy, and marching cubes runs on the
 occupied box only. Cost, CPU time per grid at the 4 thresholds with 8,192 points (smooth 32³ predictions, a
 2-core AMD EPYC shared with two trainings; ``python -m psvh.evaluation.fscore_bench``): 23–31 ms over several
@@ -235,12 +235,7 @@ def _scores(probs: np.ndarray, packed_gts: Sequence[bytes], thresholds: np.ndarr
     compare in ``probs``' dtype (``thresholds`` has it), as :func:`psvh.evaluation.per_sample_iou` does."""
     b, D = probs.shape[0], probs.shape[-1]
     out = np.zeros((b, len(thresholds)))
-    if len(set(packed_gts)) <= _cached_reference.cache_info().maxsize:
-        # each GT's cells once, in order (views of a model share them); more GTs than the cache holds would
-        # evict each other, and then they are rarely shared anyway
-        for packed_gt in dict.fromkeys(packed_gts):
-            _cached_reference(packed_gt, D, num_points, seed, distance)
-    for i in range(b):
+    for i in range(b):  # a GT's surface and cells are built at its first view, then come from the caches
         num_gt = len(_cached_surface(packed_gts[i], D, num_points, seed))
         reference = _cached_reference(packed_gts[i], D, num_points, seed, distance)
         previous, score = None, 0.0

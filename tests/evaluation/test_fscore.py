@@ -275,8 +275,9 @@ def test_input_checks():
 
 def test_worker_processes_change_no_score():
     """fscore_per_sample scores samples in as many processes as torch's intra-op threads: 1 (in this process) or
-    3 worker processes, a batch whose views share GTs or not, one with more GTs than the reference cache holds
-    (no pre-built GTs), and each sample alone give the same scores bit for bit (the caches cleared between)."""
+    3 worker processes, a batch whose views share GTs or not, one with more GTs than the reference cache holds,
+    and each sample alone give the same scores bit for bit (this process's caches cleared between; the workers
+    keep theirs across calls, so a cached surface must score as a fresh one)."""
     from psvh.evaluation import fscore
 
     probs, gt = shapes(3, 4)                            # 12 grids, 4 views per GT
