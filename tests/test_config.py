@@ -19,7 +19,7 @@ EXPECTED_CHOICES = {
     "data": {"synthetic", "r2n2"}, "model": {"cpu", "paper"}, "hull": {"default"},
     "ablation": {"full", "no_hull", "gt_hull", "no_prob_maps", "no_finetune"}, "training": {"default", "paper"},
     "trainer": {"cpu", "gpu", "ddp"}, "logger": {"csv", "tensorboard", "none"},
-    "callbacks": {"default", "none", "rerun"}, "experiment": {"smoke", "augment", "probe", "sim_to_real", "fast"},
+    "callbacks": {"default", "none", "rerun"}, "experiment": {"smoke", "augment", "probe", "sim_to_real", "vnet16"},
     "stage": {"coarse", "refine", "finetune", "eval"}, "paths": {"default"},
 }
 RNET_INPUTS = {"full": 4, "no_hull": 1, "gt_hull": 4, "no_prob_maps": 2, "no_finetune": 4}
@@ -290,17 +290,21 @@ def test_cpu_name_reads_the_model_name_line():
     assert cpu_name("processor\t: 0\n")  # no model name line: the platform's name, never empty
 
 
-def test_fast_experiment_overrides_only_v_nets_decoder_and_learning_rate(compose_psvh):
-    """experiment=fast (issue #15's measured lever): V-Net's 8³ decoder and its stage-1 learning rate, nothing
-    else; the 8³ decoder builds and gives 32³ logits."""
-    base, fast = compose_psvh(), compose_psvh("experiment=fast")
-    assert fast.model.vnet.subvoxel == 4 and list(fast.model.vnet.decoder_channels) == [128, 64]
-    assert fast.model.vnet.encoder == base.model.vnet.encoder
-    assert fast.training.coarse.module.lr.vnet == 2 * base.training.coarse.module.lr.vnet
+def test_default_v_net_decodes_to_8_cells_and_vnet16_restores_the_16_cell_one(compose_psvh):
+    """The cpu preset's V-Net stops at 8³ (issue #15): 64 logits per 8³ cell, a 512-d latent code, stage-1 lr 2e-3.
+    experiment=vnet16 (the default before it) changes V-Net's decoder, latent size and stage-1 lr and nothing
+    else; both build and give 32³ logits."""
+    base, v16 = compose_psvh(), compose_psvh("experiment=vnet16")
+    assert base.model.vnet.subvoxel == 4 and list(base.model.vnet.decoder_channels) == [128, 64]
+    assert base.model.vnet.feature_dim == 512 and base.training.coarse.module.lr.vnet == 2.0e-3
+    assert v16.model.vnet.subvoxel is True and list(v16.model.vnet.decoder_channels) == [128, 64, 64]
+    assert v16.model.vnet.feature_dim == 256 and v16.training.coarse.module.lr.vnet == 1.0e-3
+    assert v16.model.vnet.encoder == base.model.vnet.encoder
     for key in ("snet", "pnet", "rnet"):
-        assert fast.model[key] == base.model[key]
-    assert fast.training.coarse.module.lr.snet == base.training.coarse.module.lr.snet
-    assert fast.training.refine == base.training.refine and fast.training.finetune == base.training.finetune
-    assert fast.data == base.data and fast.hull == base.hull
+        assert v16.model[key] == base.model[key]
+    assert v16.training.coarse.module.lr.snet == base.training.coarse.module.lr.snet
+    assert v16.training.refine == base.training.refine and v16.training.finetune == base.training.finetune
+    assert v16.data == base.data and v16.hull == base.hull
     with torch.no_grad():
-        assert instantiate(fast.model.vnet)(torch.rand(1, 3, 128, 128)).shape == (1, 1, 32, 32, 32)
+        for cfg in (base, v16):
+            assert instantiate(cfg.model.vnet)(torch.rand(1, 3, 128, 128)).shape == (1, 1, 32, 32, 32)

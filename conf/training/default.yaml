@@ -21,7 +21,7 @@ coarse:
   val_check_interval: 500
   module:
     _target_: psvh.stages.CoarseStage
-    lr: {vnet: 1.0e-3, snet: 1.0e-3, pnet: 1.0e-3}
+    lr: {vnet: 2.0e-3, snet: 1.0e-3, pnet: 1.0e-3}   # V-Net: 2e-3 for its 8³ decoder (3e-3 no better: README, Speed)
     milestones: {vnet: [1100], snet: [1100], pnet: [1100]}
     gamma: 0.1
     pose_weights: [1.0, 0.01, 4.0]     # alpha (angles, turns), beta (t_u, t_v, px), gamma (t_Z, grid units)

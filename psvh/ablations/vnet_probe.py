@@ -13,7 +13,7 @@ initialisation from the same generator): compare probe rows with probe rows, of 
 
 One row per probe in ``DIR/vnet_probe.csv`` (a probe of the same name replaces its row) and ``DIR/vnet_probe.md``,
 with the training time (evaluations excluded), V-Net's parameters and forward GFLOPs per image, the CPU. Default
-``DIR``: ``<output_root>/probe``. 1,500 steps take about 11 minutes for the cpu V-Net and 7 for ``model/vnet=cpu_8cell``
+``DIR``: ``<output_root>/probe``. 1,500 steps take about 7 minutes for the cpu V-Net and 11 for ``model/vnet=cpu_16cell``
 on a 2-core CPU (float32).
 """
 

@@ -1,5 +1,9 @@
 # V-Net (coarse 32³ occupancy from the image): the cpu preset's (model=cpu). Another net in its place is one file beside this
 # one, chosen with model/vnet=<its name> (README: Your own net).
+# Its decoder stops at 8³ (issue #15): 64 logits per 8³ cell, one per voxel of its 4³ block (a 3-D pixel shuffle),
+# with a 512-d latent code. Against the 16³ decoder before it (model/vnet=cpu_16cell, experiment=vnet16): 0.74
+# of its forward FLOPs, a whole make run in about 0.7 of the time, before-refine IoU as high or higher on the
+# seeds measured (README, Speed).
 _target_: psvh.nets.VNet
 _convert_: all
 encoder:
@@ -11,10 +15,9 @@ encoder:
   stage_channels: [16, 32, 64, 128, 128]
   stage_kinds: [none, res, res, res, res]
   block_convs: 1
-feature_dim: 256
-decoder_channels: [128, 64, 64]  # at 4³, 8³, 16³; then 8 logits per 16³ cell → 32³
-block_convs: [1, 0]              # 3³ convs after the up-convs at 8³, 16³: none at 16³ (62 % of the coarse step's
-                                 # FLOPs; Table 1's margins hold without it: README, Speed)
-subvoxel: true
+feature_dim: 512                 # 256 with the 16³ decoder: 512 gave +0.015 / +0.002 before refinement (seeds 0 / 1)
+decoder_channels: [128, 64]      # at 4³, 8³
+block_convs: [1]                 # one 3³ conv after the up-conv to 8³
+subvoxel: 4
 head_channels: 0
 head_convs: 0
