@@ -84,3 +84,29 @@ def test_cudnn_benchmark_is_the_training_setting():
     assert training_cudnn_benchmark(cuda, "++trainer.benchmark=true")[0] is True
     value, source = training_cudnn_benchmark(cuda, "++trainer.benchmark=null", "++trainer.deterministic=true")
     assert value is False and "Lightning keeps" in source
+
+
+def test_compare_interleaves_arms_within_each_round_and_stage():
+    """Every round visits each stage, and within it every arm in turn, so a slow spell of the machine falls on
+    all arms alike; the summary's medians, ratios and make-run times are the hand-computed ones."""
+    from psvh.bench import format_compare, interleave, summarise
+
+    calls = []
+    step = {(0, "coarse"): 0.5, (1, "coarse"): 0.4, (0, "refine"): 1.0, (1, "refine"): 1.0,
+            (0, "finetune"): 2.0, (1, "finetune"): 1.0}
+
+    def measure(arm, stage):
+        calls.append((arm, stage))
+        slow = 2.0 if len(calls) == 1 else 1.0  # one slow sitting: the median over rounds drops it
+        return [step[(arm, stage)] * slow, step[(arm, stage)]]
+
+    times = interleave(2, 2, measure)
+    one_round = [(0, "coarse"), (1, "coarse"), (0, "refine"), (1, "refine"), (0, "finetune"), (1, "finetune")]
+    assert calls == one_round * 2
+    rows = summarise(times, ["default", "B"], [{"coarse": 100, "refine": 10, "finetune": 10}] * 2)
+    assert rows[0]["coarse_ms"] == 500.0 and rows[1]["coarse_ratio"] == 0.8 and rows[1]["finetune_ratio"] == 0.5
+    # Σ median step × max_steps: 0.5·100 + 1·10 + 2·10 = 80 s; 0.4·100 + 10 + 10 = 60 s
+    assert rows[0]["make_run_training_s"] == 80.0 and rows[1]["make_run_training_s"] == 60.0
+    assert rows[1]["make_run_ratio"] == 0.75
+    text = format_compare({"rounds": 2, "steps": 4, "arms": rows})
+    assert "60 s (0.75)" in text and "400 ms (0.80)" in text

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import torch
 
+from psvh.bench.compare import bench_compare, format_compare
 from psvh.bench.forward import BATCH, bench_forward, bench_hull_share, matmul_gflops
 from psvh.bench.training import bench_training_and_data, training_cudnn_benchmark
 from psvh.io import atomic_write_text
@@ -28,6 +29,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("outputs/bench/latest.json"))
     parser.add_argument("--training-only", action="store_true",
                         help="only the training stages and data (skips the forward presets and the PSVH layer)")
+    parser.add_argument("--compare", nargs="+", metavar="ARM",
+                        help="only: the training steps of these config arms (each a quoted, space-separated override "
+                             "string; '' = the default), interleaved in one process (psvh.bench.compare)")
     parser.add_argument("overrides", nargs="*", help="config overrides for the training measurement")
     args = parser.parse_args(argv)
     device = torch.device(args.device)
@@ -49,13 +53,17 @@ def main(argv: list[str] | None = None) -> int:
         report["gpu"] = torch.cuda.get_device_name()
     limit = matmul_gflops(device, torch.bfloat16 if use_bf16 else torch.float32)
     report["matmul_gflops_per_s"] = round(limit, 1)
-    if not args.training_only:
+    if args.compare:
+        report["compare"] = bench_compare(args.compare, device, rounds=2 if args.quick else 3,
+                                          steps=8 if args.quick else 12)
+    elif not args.training_only:
         report["forward"] = {p: bench_forward(p, device, dtype, limit, repeat if p == "cpu" else max(2, repeat // 2),
                                               compile=not args.no_compile)
                              for p in ("cpu", "paper")}
         report["psvh_layer"] = bench_hull_share(device, dtype, repeat)
-    report["training"] = bench_training_and_data(device, steps=5 if args.quick else 15, limit=limit,
-                                                 overrides=tuple(args.overrides))
+    if not args.compare:
+        report["training"] = bench_training_and_data(device, steps=5 if args.quick else 15, limit=limit,
+                                                     overrides=tuple(args.overrides))
     report["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
     atomic_write_text(args.out, json.dumps(report, indent=2))
     print(format_report(report))
@@ -94,6 +102,8 @@ def format_report(r: dict) -> str:
         h = r["psvh_layer"]
         lines += ["", f"PSVH layer: {h['hull_fwd_bwd_ms']:.1f} ms of a {h['step_ms']:.0f} ms finetune step "
                   f"({h['hull_share_pct']:.1f} %)"]
+    if "compare" in r:
+        return "\n".join([*lines, "", format_compare(r["compare"]), f"peak RSS {r['peak_rss_mb']:.0f} MB"])
     t = r["training"]
     lines += ["", f"{'training':<10}{'images/s':>10}{'GFLOPs/step':>13}{'GFLOP/s':>10}{'÷ matmul':>10}"]
     for s in ("coarse", "refine", "finetune"):
