@@ -12,6 +12,7 @@ implies (Σ over stages of median step × the arm's ``max_steps``).
 
 from __future__ import annotations
 
+import logging
 import statistics
 import time
 from collections.abc import Callable, Sequence
@@ -72,6 +73,8 @@ def bench_compare(arms: Sequence[str], device, rounds: int = 3, steps: int = 12,
         def on_train_batch_end(self, trainer, module, outputs, batch, batch_idx):
             self.times.append(time.perf_counter() - self.t)
 
+    # one line per arm and stage of "GPU available" and tips would bury the table
+    logging.getLogger("lightning.pytorch.utilities.rank_zero").setLevel(logging.WARNING)
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "data"
         generate_dataset(root, models_per_category=16, seed=0, workers=2, progress=False)
