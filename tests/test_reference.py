@@ -33,8 +33,8 @@ REFERENCE = Path(__file__).resolve().parent / "reference"
 REPO = Path(__file__).resolve().parents[1]
 RECORD = os.environ.get("PSVH_RECORD_REFERENCE") == "1"
 ABLATION_NAMES = ("full", "no_hull", "gt_hull", "no_prob_maps", "no_finetune")
-KEY_OVERRIDE_SETS = ((), ("experiment=smoke",), ("experiment=vnet16",), ("model=paper", "training=paper"), ("data=r2n2", "data.root=/r2n2"),
-                     ("trainer.precision=32-true", "seed=1"))
+KEY_OVERRIDE_SETS = ((), ("experiment=smoke",), ("experiment=vnet16",), ("model=paper", "training=paper"),
+                     ("data=r2n2", "data.root=/r2n2"), ("trainer.precision=32-true", "seed=1"))
 # ISA flags that select different float kernels in oneDNN / ATen
 ISA_FLAGS = ("avx2", "avx512f", "avx512_vnni", "avx512_bf16", "amx_tile", "amx_bf16")
 

@@ -4,7 +4,8 @@
 # no block at 64², one 3x3 conv per residual block. The 3D nets are `subvoxel`: no multi-channel 32³
 # maps, whose memory traffic (not arithmetic) took about half of the old forward; V predicts 64 logits per
 # 8³ cell, R 8 per 16³ cell, and R-Net reads its 32³ maps as 16³ cells of 8 voxels, so thin parts (legs,
-# wings) keep their full resolution. The saved time pays for 16³–4³ stages 2–8× wider than before (SPEC §2 has the paper's).
+# wings) keep their full resolution. The saved time pays for 16³–4³ stages 2–8× wider than before (SPEC §2
+# has the paper's).
 defaults:
   - vnet: cpu    # conf/model/vnet/cpu.yaml
   - snet: cpu    # conf/model/snet/cpu.yaml

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import logging
 import statistics
-import time
 from collections.abc import Callable, Sequence
 
 STAGES = ("coarse", "refine", "finetune")
@@ -56,22 +55,11 @@ def bench_compare(arms: Sequence[str], device, rounds: int = 3, steps: int = 12,
     import tempfile
     from pathlib import Path
 
-    import lightning as L
     from hydra.utils import instantiate
 
+    from psvh.bench.training import StepTimer, fit_steps
     from psvh.compose import compose_config
     from psvh.data.generate import generate_dataset
-    from psvh.pipeline import build_module
-
-    class StepTimer(L.Callback):
-        def __init__(self):
-            self.times: list[float] = []
-
-        def on_train_batch_start(self, trainer, module, batch, batch_idx):
-            self.t = time.perf_counter()
-
-        def on_train_batch_end(self, trainer, module, outputs, batch, batch_idx):
-            self.times.append(time.perf_counter() - self.t)
 
     # one line per arm and stage of "GPU available" and tips would bury the table
     logging.getLogger("lightning.pytorch.utilities.rank_zero").setLevel(logging.WARNING)
@@ -85,13 +73,8 @@ def bench_compare(arms: Sequence[str], device, rounds: int = 3, steps: int = 12,
         datamodule.setup()
 
         def measure(arm: int, stage: str) -> list[float]:
-            cfg = cfgs[arm]
-            module = build_module(cfg, stage, datamodule.category_names)
             timer = StepTimer()
-            trainer = instantiate(cfg.trainer, max_steps=steps, logger=False, callbacks=[timer],
-                                  enable_checkpointing=False, enable_progress_bar=False, limit_val_batches=0,
-                                  enable_model_summary=False)
-            trainer.fit(module, datamodule=datamodule)
+            fit_steps(cfgs[arm], stage, datamodule, steps, timer)
             return timer.times[skip:]
 
         times = interleave(len(arms), rounds, measure)

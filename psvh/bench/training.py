@@ -7,6 +7,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import lightning as L
 import torch
 from hydra.utils import instantiate
 from torch.utils.flop_counter import FlopCounterMode
@@ -31,15 +32,48 @@ def training_cudnn_benchmark(device: torch.device, *overrides: str) -> tuple[boo
     return bool(value), source
 
 
+class StepTimer(L.Callback):
+    """Wall time of every training step (``times``, seconds); with ``count_flops_at``, the FLOPs (forward,
+    backward, optimiser) of that step, counted by FlopCounterMode on the real step (``flops``; that step is not
+    timed: counting slows it)."""
+
+    def __init__(self, count_flops_at: int | None = None):
+        self.times: list[float] = []
+        self.count_flops_at, self.flops, self._counter = count_flops_at, 0, None
+
+    def on_train_batch_start(self, trainer, module, batch, batch_idx):
+        if batch_idx == self.count_flops_at:
+            self._counter = FlopCounterMode(display=False)
+            self._counter.__enter__()
+        self.t = time.perf_counter()
+
+    def on_train_batch_end(self, trainer, module, outputs, batch, batch_idx):
+        elapsed = time.perf_counter() - self.t
+        if self._counter is not None:
+            self._counter.__exit__(None, None, None)
+            self.flops, self._counter = self._counter.get_total_flops(), None
+        else:
+            self.times.append(elapsed)
+
+
+def fit_steps(cfg, stage: str, datamodule, max_steps: int, timer: StepTimer) -> None:
+    """``max_steps`` steps of ``stage``'s real training loop (a fresh module from the composed ``cfg``, its
+    trainer without validation, checkpoints, logger or progress bar), timed by ``timer``."""
+    from psvh.pipeline import build_module
+
+    module = build_module(cfg, stage, datamodule.category_names)
+    trainer = instantiate(cfg.trainer, max_steps=max_steps, logger=False, callbacks=[timer],
+                          enable_checkpointing=False, enable_progress_bar=False, limit_val_batches=0,
+                          enable_model_summary=False)
+    trainer.fit(module, datamodule=datamodule)
+
+
 def bench_training_and_data(device: torch.device, steps: int, limit: float | None = None,
                             overrides: tuple[str, ...] = ()) -> dict:
     """Images/s of each stage's real training loop, its FLOPs per step and their fraction of the matmul
     ``limit`` (GFLOP/s), the training FLOPs of ``make run``, the loader alone, and data generation.
     ``overrides``: config overrides (e.g. another schedule or V-Net) applied to what is measured."""
-    import lightning as L
-
     from psvh.data.generate import generate_dataset
-    from psvh.pipeline import build_module
 
     out: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -62,34 +96,10 @@ def bench_training_and_data(device: torch.device, steps: int, limit: float | Non
                     break
         out["loader_images_per_s"] = round(n * batch_size / (time.perf_counter() - start), 1)
 
-        class Timer(L.Callback):
-            """Wall time of every training step; the FLOPs (forward, backward, optimiser) of step ``count_at``,
-            counted by FlopCounterMode on the real step (that step is not timed: counting slows it)."""
-
-            def __init__(self, count_at: int = 1):
-                self.times, self.count_at, self.flops, self._counter = [], count_at, 0, None
-
-            def on_train_batch_start(self, trainer, module, batch, batch_idx):
-                if batch_idx == self.count_at:
-                    self._counter = FlopCounterMode(display=False)
-                    self._counter.__enter__()
-                self.t = time.perf_counter()
-
-            def on_train_batch_end(self, trainer, module, outputs, batch, batch_idx):
-                elapsed = time.perf_counter() - self.t
-                if self._counter is not None:
-                    self._counter.__exit__(None, None, None)
-                    self.flops, self._counter = self._counter.get_total_flops(), None
-                else:
-                    self.times.append(elapsed)
-
         make_run_flops = 0.0
         for stage in ("coarse", "refine", "finetune"):
-            module = build_module(cfg, stage, dm.category_names)
-            timer = Timer()
-            trainer = instantiate(cfg.trainer, max_steps=steps + 2, logger=False, callbacks=[timer],
-                                  enable_checkpointing=False, enable_progress_bar=False, limit_val_batches=0)
-            trainer.fit(module, datamodule=dm)
+            timer = StepTimer(count_flops_at=1)
+            fit_steps(cfg, stage, dm, steps + 2, timer)
             step = sorted(timer.times[2:])[len(timer.times[2:]) // 2]
             out[f"train_{stage}_images_per_s"] = round(batch_size / step, 1)
             out[f"train_{stage}_gflops_per_step"] = round(timer.flops / 1e9, 2)
