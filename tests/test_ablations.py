@@ -18,7 +18,7 @@ import pytest
 import yaml
 
 from psvh import ablations
-from psvh.ablations import CONF_DIR, PAPER_COLUMNS, ROW_SOURCE, driver
+from psvh.ablations import CONF_DIR, PAPER_COLUMNS, ROW_SOURCE, driver, join_seeds
 
 ABLATIONS = tuple(dict.fromkeys(a for a, _ in ROW_SOURCE.values()))   # the paper's rows' ablations
 
@@ -474,6 +474,55 @@ def test_runs_of_different_categories_across_seeds_are_refused(tmp_path):
     sweeps[1].ablations["full"]["protocol"]["categories"] = ["car"]
     with pytest.raises(SystemExit, match="different categories"):
         ablations.seeds_table(tmp_path, sweeps)
+
+
+def with_baselines(folder: Path, prior: dict[str, float]) -> None:
+    """A baselines job in sweep ``folder`` whose category prior scores ``prior`` per category at 0.4."""
+    mean = sum(prior.values()) / len(prior)
+    write_job(folder / "baselines", metrics(CATS, block(prior, mean, mean)) | {
+        "baselines": {"category_prior": {"iou": {"0.4": block(prior, mean, mean)}}}}, sweep_job="baselines")
+
+
+def test_seeds_table_has_the_baseline_rows_over_the_seeds(tmp_path):
+    two_seeds(tmp_path)
+    with_baselines(tmp_path / "seed0", {"car": 0.6, "chair": 0.3})
+    with_baselines(tmp_path / "seed1", {"car": 0.8, "chair": 0.5})
+    text = ablations.seeds_table(tmp_path, {s: ablations.collect(tmp_path / f"seed{s}") for s in (0, 1)})
+    # car 0.6, 0.8 → 0.700 ± 0.141; chair 0.3, 0.5 → 0.400 ± 0.141; Mean 0.45, 0.65 → 0.550 ± 0.141
+    assert table_row(text, "Baseline: category prior") == ["0.700 ± 0.141", "0.400 ± 0.141", "0.550 ± 0.141"]
+    assert "| Oracle: nearest training shape |" not in text       # not in these jobs' metrics: no row
+
+
+def set_seed(sweep_dir: Path, seed: int | None) -> None:
+    """Write ``seed`` into the full job's metrics.json (job0: :func:`write_sweep` writes full first)."""
+    path = sweep_dir / "job0" / "metrics.json"
+    m = json.loads(path.read_text())
+    assert m["ablation"] == "full"
+    path.write_text(json.dumps(m | {"seed": seed}))
+
+
+def test_seeds_command_combines_sweeps_run_apart_by_the_seed_each_ran_with(tmp_path, capsys):
+    two_seeds(tmp_path)
+    set_seed(tmp_path / "seed0", 5)   # folder names are not read: the seed comes from the full job
+    set_seed(tmp_path / "seed1", 3)
+    assert join_seeds.main([str(tmp_path / "seed0"), str(tmp_path / "seed1"), "--out", str(tmp_path / "out")]) == 0
+    text = (tmp_path / "out" / "table1_seeds.md").read_text()
+    assert "over 2 seed(s) (3, 5)" in text and text in capsys.readouterr().out
+    assert table_row(text, "After Refine.")[0] == "0.850 ± 0.071"
+    rows = list(csv.DictReader((tmp_path / "out" / "table1_seeds.csv").open()))
+    car = next(r for r in rows if r["row"] == "After Refine." and r["column"] == "car")
+    assert math.isclose(float(car["seed_5"]), 0.8) and math.isclose(float(car["seed_3"]), 0.9)
+
+
+def test_seeds_command_refuses_a_seed_twice_and_a_sweep_without_its_seed(tmp_path):
+    two_seeds(tmp_path)
+    set_seed(tmp_path / "seed0", 1)
+    set_seed(tmp_path / "seed1", 1)
+    with pytest.raises(SystemExit, match="seed 1 again"):
+        join_seeds.main([str(tmp_path / "seed0"), str(tmp_path / "seed1"), "--out", str(tmp_path / "out")])
+    set_seed(tmp_path / "seed1", None)
+    with pytest.raises(SystemExit, match="no integer seed"):
+        join_seeds.main([str(tmp_path / "seed1"), "--out", str(tmp_path / "out")])
 
 
 @pytest.mark.parametrize("arg,expected", [("seeds=[0,1,2]", [0, 1, 2]), ("seeds=3,5", [3, 5]), ("seeds=[7]", [7])])

@@ -24,7 +24,8 @@ too, and the csv has both (``mean``, ``sample_mean``).
 Extra arguments are Hydra overrides passed to every run, e.g. ``experiment=smoke`` or ``seed=1``; one more,
 ``seeds=[0,1,2]``, is the driver's: one whole sweep per seed into ``seed<s>/`` (each its own data and
 initialisation), then ``table1_seeds.md`` / ``.csv`` beside them with every Table 1 cell and margin as
-mean ± std over the seeds (:mod:`~psvh.ablations.seeds`).
+mean ± std over the seeds (:mod:`~psvh.ablations.seeds`; ``python -m psvh.ablations.join_seeds SWEEP_DIR...
+--out DIR`` makes the same table from sweeps run apart).
 
 One job per module: :mod:`~psvh.ablations.driver` launches the runs (:func:`main`), :mod:`~psvh.ablations.tables`
 finds the jobs (:func:`collect`) and writes the tables beside the paper's numbers, :mod:`~psvh.ablations.figures`
@@ -36,10 +37,12 @@ from psvh.ablations.driver import (DECLARED, REAL_R2N2, evaluation_names, evalua
 from psvh.ablations.figures import figures
 from psvh.ablations.seeds import MARGINS, margin_cells, seed_cells, seeds_table, summarise, unsettled
 from psvh.ablations.tables import (BASELINE_ROWS, MEAN_NOTE, PAPER_COLUMNS, PAPER_TABLE1, PAPER_TABLE2, PAPER_TABLE3,
-                                   ROW_SOURCE, Row, Sweep, categories_of, collect, table_specs, tables, write_table)
+                                   ROW_SOURCE, Row, Sweep, categories_of, collect, table1_rows, table_specs, tables,
+                                   write_table)
 from psvh.compose import CONF_DIR
 
-__all__ = ["BASELINE_ROWS", "CONF_DIR", "DECLARED", "MARGINS", "MEAN_NOTE", "PAPER_COLUMNS", "PAPER_TABLE1", "PAPER_TABLE2", "PAPER_TABLE3",
-           "REAL_R2N2", "ROW_SOURCE", "Row", "Sweep", "categories_of", "collect", "evaluation_names",
-           "evaluation_overrides", "figures", "main", "margin_cells", "parse_seeds", "point_latest", "real_categories",
-           "run_sweep", "seed_cells", "seeds_table", "summarise", "table_specs", "tables", "unsettled", "write_table"]
+__all__ = ["BASELINE_ROWS", "CONF_DIR", "DECLARED", "MARGINS", "MEAN_NOTE", "PAPER_COLUMNS", "PAPER_TABLE1",
+           "PAPER_TABLE2", "PAPER_TABLE3", "REAL_R2N2", "ROW_SOURCE", "Row", "Sweep", "categories_of", "collect",
+           "evaluation_names", "evaluation_overrides", "figures", "main", "margin_cells", "parse_seeds", "point_latest",
+           "real_categories", "run_sweep", "seed_cells", "seeds_table", "summarise", "table1_rows",
+           "table_specs", "tables", "unsettled", "write_table"]

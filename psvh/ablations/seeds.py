@@ -11,7 +11,11 @@ std is the spread of the difference itself (not of its two terms):
 * ``After − w/o 2 prob. maps`` and ``After − w/o end-to-end``: the two design choices.
 
 A margin is flagged when ``|mean| < 2 · std``: with this many seeds its sign is not settled. One seed has no
-std (shown as "–") and flags nothing.
+std (shown as "–") and flags nothing. The baseline rows (category prior, retrieval, oracle, hull alone) come
+along where each seed's sweep scored them: each seed's own data, so their spread is the data's.
+
+Sweeps run apart (``make ablations ARGS="seed=<s>"`` in other sittings or output roots) give the same table
+with ``python -m psvh.ablations.join_seeds SWEEP_DIR... --out DIR`` (:mod:`~psvh.ablations.join_seeds`).
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ import io
 import statistics
 from pathlib import Path
 
-from psvh.ablations.tables import ROW_SOURCE, Sweep, categories_of, fscore_cells, iou_row
+from psvh.ablations.tables import Sweep, categories_of, table1_rows
 from psvh.io import atomic_write_text
 
 MARGINS = {  # label → (minuend row, subtrahend row), rows of Table 1 (ROW_SOURCE)
@@ -36,16 +40,13 @@ FSCORE = "F@1 %"  # F-score@1 % at 0.4, mean of the per-category means (where th
 
 
 def seed_cells(sweep: Sweep, columns: list[str]) -> dict[str, dict[str, float | None]]:
-    """Table 1 of one seed's sweep: row label → column (each category, then :data:`MEAN`) → IoU at 0.4, and
+    """Table 1 of one seed's sweep (:func:`~psvh.ablations.tables.table1_rows`: the method's rows and, where the
+    sweep has them, the baseline rows): row label → column (each category, then :data:`MEAN`) → IoU at 0.4, and
     :data:`FSCORE` → F-score@1 % at 0.4 where the run measured it."""
     cells = {}
-    for label, (ablation, which) in ROW_SOURCE.items():
-        metrics = sweep.ablations.get(ablation)
-        if metrics is None:
-            continue
-        row = iou_row(metrics, which, metrics["run_dir"])
+    for label, row in table1_rows(sweep)[0].items():
         cells[label] = {**{c: row["per_category"].get(c) for c in columns}, MEAN: row["mean"]}
-        fscore = fscore_cells(metrics, which, metrics["run_dir"]).get(FSCORE)
+        fscore = row.get("extra", {}).get(FSCORE)
         if fscore is not None:
             cells[label][FSCORE] = fscore["mean"]
     return cells
@@ -125,3 +126,4 @@ def seeds_table(folder: Path, sweeps: dict[int, Sweep]) -> str:
     atomic_write_text(folder / "table1_seeds.md", markdown)
     atomic_write_text(folder / "table1_seeds.csv", buffer.getvalue())
     return markdown
+

@@ -236,11 +236,12 @@ def val_chosen_rows(results: dict[str, dict], baselines: dict | None) -> dict[st
     return rows
 
 
-def table_specs(sweep: Sweep) -> list[dict]:
-    """The tables of a sweep, each as :func:`write_table`'s arguments (less the folder)."""
+def table1_rows(sweep: Sweep) -> tuple[dict[str, Row], str]:
+    """Table 1 of a sweep: (row label → :data:`Row` with its F-score columns in ``extra``, the footnote). The
+    method's rows (:data:`ROW_SOURCE`, then any other ablation by name) and, where the sweep has its baselines
+    job, the :data:`BASELINE_ROWS` on the same test images."""
     results = sweep.ablations
-    columns = categories_of(results)
-    full, where = results["full"], results["full"]["run_dir"]
+    full = results["full"]
     protocol = full["protocol"]
     table1 = {row: _with_extra(iou_row(results[a], which, results[a]["run_dir"]),
                                fscore_cells(results[a], which, results[a]["run_dir"]))
@@ -265,6 +266,16 @@ def table_specs(sweep: Sweep) -> list[dict]:
         note += (" Baselines: the category's voxel-wise mean training shape; the GT shape of the nearest training "
                  "view in stage 1's V-Net features (no GT at test time); the oracle picks the training shape of best "
                  "IoU with the GT (an upper bound of any retrieval); the PSVH layer's hull H alone.")
+    return table1, note
+
+
+def table_specs(sweep: Sweep) -> list[dict]:
+    """The tables of a sweep, each as :func:`write_table`'s arguments (less the folder)."""
+    results = sweep.ablations
+    columns = categories_of(results)
+    full, where = results["full"], results["full"]["run_dir"]
+    table1, note = table1_rows(sweep)
+    baselines = sweep.evaluations.get("baselines")
     title = "Table 1: shape IoU"
     if any("extra" in row for row in table1.values()):
         title, note = title + " and F-score@1 %", note + " " + FSCORE_NOTE
