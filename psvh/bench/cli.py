@@ -75,7 +75,8 @@ def cpu_kind(cpuinfo: str | None = None) -> str:
     """One line for the README's two timings: does this CPU train in bf16 (AMX / avx512_bf16) or float32?"""
     if cpu_precision(cpuinfo) == "bf16-mixed":
         return "this CPU has AMX/avx512_bf16: bf16 autocast (the README's 'with AMX' make run time applies)"
-    return "this CPU has no AMX/avx512_bf16: float32 (the README's make run times without bf16 apply: AVX2 or AVX-512, float32)"
+    return ("this CPU has no AMX/avx512_bf16: float32 (the README's make run times without bf16 apply: AVX2 or "
+            "AVX-512, float32)")
 
 
 def format_report(r: dict) -> str:
@@ -107,8 +108,9 @@ def format_report(r: dict) -> str:
     t = r["training"]
     lines += ["", f"{'training':<10}{'images/s':>10}{'GFLOPs/step':>13}{'GFLOP/s':>10}{'÷ matmul':>10}"]
     for s in ("coarse", "refine", "finetune"):
+        fraction = t.get(f"train_{s}_fraction_of_matmul", 0)
         lines.append(f"{s:<10}{t[f'train_{s}_images_per_s']:>10.1f}{t[f'train_{s}_gflops_per_step']:>13.1f}"
-                     f"{t[f'train_{s}_achieved_gflops_per_s']:>10.0f}{t.get(f'train_{s}_fraction_of_matmul', 0):>10.2f}")
+                     f"{t[f'train_{s}_achieved_gflops_per_s']:>10.0f}{fraction:>10.2f}")
     steps = t["make_run_steps"]
     lines += [f"make run trains {t['make_run_training_tflops']} TFLOPs (forward + backward + optimiser; "
               f"{steps['coarse']}/{steps['refine']}/{steps['finetune']} steps)",

@@ -61,8 +61,10 @@ def bench_compare(arms: Sequence[str], device, rounds: int = 3, steps: int = 12,
     from psvh.compose import compose_config
     from psvh.data.generate import generate_dataset
 
-    # one line per arm and stage of "GPU available" and tips would bury the table
-    logging.getLogger("lightning.pytorch.utilities.rank_zero").setLevel(logging.WARNING)
+    # one line per arm and stage of "GPU available" and tips would bury the table (restored afterwards)
+    rank_zero = logging.getLogger("lightning.pytorch.utilities.rank_zero")
+    level = rank_zero.level
+    rank_zero.setLevel(logging.WARNING)
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "data"
         generate_dataset(root, models_per_category=16, seed=0, workers=2, progress=False)
@@ -77,7 +79,10 @@ def bench_compare(arms: Sequence[str], device, rounds: int = 3, steps: int = 12,
             fit_steps(cfgs[arm], stage, datamodule, steps, timer)
             return timer.times[skip:]
 
-        times = interleave(len(arms), rounds, measure)
+        try:
+            times = interleave(len(arms), rounds, measure)
+        finally:
+            rank_zero.setLevel(level)
     max_steps = [{s: int(cfg.training[s].max_steps) for s in STAGES} for cfg in cfgs]
     return {"rounds": rounds, "steps": steps, "arms": summarise(times, [a or "default" for a in arms], max_steps)}
 
