@@ -343,6 +343,9 @@ def test_every_sweep_job_composes_with_its_role(compose_psvh):
     images = compose_psvh("+sweep/eval=table2_images")
     assert (images.stage.name, images.ablation.name, images.sweep_job) == ("eval", "full", "table2_images")
     assert images.data.test_background == "images" and not images.test_data
+    # Table 2 reads IoU only; Table 1's F-score and val-chosen thresholds stay on for every ablation job
+    assert not images.fscore and not images.choose_thresholds_on_val
+    assert cfg.fscore and cfg.choose_thresholds_on_val and base.fscore and base.choose_thresholds_on_val
     real = compose_psvh("+sweep/eval=sim_to_real", "test_data.root=/r", "test_data.categories=[car]")
     assert (real.stage.name, real.ablation.name, real.sweep_job) == ("eval", "full", "sim_to_real")
     assert dict(real.test_data) == {"root": "/r", "categories": ["car"], "test_split": "all", "background_prob": 0}
