@@ -37,6 +37,9 @@ def _parser() -> argparse.ArgumentParser:
                              "largest centred square for an image without alpha; auto: without alpha, around "
                              "the object S-Net's search over windows of several sizes finds (opt-in: unreliable "
                              "on cluttered backgrounds); centre: the largest centred square")
+    parser.add_argument("--locator", metavar="PATH",
+                        help="object locator for --crop auto (python -m psvh.predict.locator); default: the one "
+                             "trained beside the checkpoint, if any, else S-Net's window search; none: the search")
     parser.add_argument("--mesh-format", default="obj", metavar="FMT[,FMT]",
                         help=f"surface file formats, comma-separated from {','.join(MESH_FORMATS)} (default: obj)")
     parser.add_argument("--vertex-colors", action="store_true",
@@ -118,11 +121,25 @@ def main(argv: list[str] | None = None) -> int:
         print("error: no PNG/JPEG files in the given folders", file=sys.stderr)
         return 1
     print(f"model: {ckpt}")
+    locator = None
+    if args.crop == "auto" and args.locator != "none":
+        from psvh.predict.locator import load_locator, locator_path
+
+        found = Path(args.locator) if args.locator else locator_path(ckpt)
+        if found.is_file():
+            locator = load_locator(found, device)
+            print(f"object locator: {found}")
+        elif args.locator:
+            print(f"error: --locator {found} does not exist (train one: python -m psvh.predict.locator --ckpt "
+                  f"{ckpt})", file=sys.stderr)
+            return 2
+        else:
+            print(f"no object locator at {found} (python -m psvh.predict.locator trains one): S-Net's window search")
     started = time.perf_counter()
     result = predict_images(paths, model, out_dir, hull=hull, refine=stage != "coarse", bbox=args.bbox,
                             focal=args.focal, crop=args.crop, batch_size=args.batch_size, threshold=args.threshold,
                             category=category, device=device, mesh_formats=mesh_formats,
-                            vertex_colors=args.vertex_colors)
+                            vertex_colors=args.vertex_colors, locator=locator)
     for name, info in result["written"].items():
         print(f"  {name}: {info['faces']} faces, {info['voxels']} voxels ≥ {args.threshold}, crop "
               f"{info['crop']} {info['crop_box']}  ({info['source']})")

@@ -125,9 +125,10 @@ def _groups(categories: list[int], heads: int) -> dict[int | None, list[int]]:
 
 def run_crop_bench(ckpt: str | Path, out: str | Path, *, objects: int = 80, views: int = 4,
                    frame: tuple[int, int] = (400, 300), max_area: float = 0.25, seed: int = 0, batch_size: int = 16,
-                   device: str | torch.device = "cpu") -> dict:
+                   device: str | torch.device = "cpu", locator: str | Path | None = None) -> dict:
     """The benchmark of the module docstring on checkpoint ``ckpt``, into folder ``out``; returns (and writes
-    to ``out/crop_bench.json``) the summary. ``frame``: (W, H) of the photos in pixels."""
+    to ``out/crop_bench.json``) the summary. ``frame``: (W, H) of the photos in pixels. ``locator``: the object
+    locator's ``final.ckpt`` the automatic crop uses (:mod:`psvh.predict.locator`); None: S-Net's window search."""
     from psvh.data.backgrounds import load_backgrounds
     from psvh.model import load_model
     from psvh.pipeline import evaluation_datamodule, prepared_datamodule
@@ -139,6 +140,11 @@ def run_crop_bench(ckpt: str | Path, out: str | Path, *, objects: int = 80, view
     (out / "centred").mkdir(exist_ok=True)
     model, cfg, stage = load_model(ckpt)
     model = model.to(device).eval()
+    locator_net = None
+    if locator is not None:
+        from psvh.predict.locator import load_locator
+
+        locator_net = load_locator(locator, device)
     hull, refine = photo_hull(cfg, Path(ckpt)), stage != "coarse"
     data = evaluation_datamodule(cfg, prepared_datamodule(cfg.data))
     test, width, height = data.datasets["test"], int(frame[0]), int(frame[1])
@@ -184,7 +190,7 @@ def run_crop_bench(ckpt: str | Path, out: str | Path, *, objects: int = 80, view
                 collector = Collector()
                 predict_images([files[n] for n in members], model, out / "predict", hull=hull, refine=refine,
                                crop=crop, batch_size=batch_size, threshold=THRESHOLD, category=category,
-                               device=device, progress=False, writers=[collector])
+                               device=device, progress=False, writers=[collector], locator=locator_net)
                 for n in members:
                     seen = collector.seen[rows[n]["name"]]
                     rows[n][f"iou_{way}"] = _iou(seen["probs"], voxels[n])
@@ -197,7 +203,7 @@ def run_crop_bench(ckpt: str | Path, out: str | Path, *, objects: int = 80, view
     summary = {"checkpoint": str(ckpt), "stage": stage, "ablation": str(cfg.ablation.name), "hull": hull,
                "refined": refine, "data_root": str(data.root), "test_split": data.test_split,
                "test_background": data.test_background, "frame": [width, height], "max_area": max_area,
-               "seed": seed, "threshold": THRESHOLD, **summarise(rows), "cpu": cpu_name(), "device": str(device),
+               "seed": seed, "threshold": THRESHOLD, "locator": None if locator is None else str(locator), **summarise(rows), "cpu": cpu_name(), "device": str(device),
                "torch": torch.__version__, "seconds": round(time.perf_counter() - started, 1),
                # what the automatic crop's search adds per photo: the same photos' predict path with the centred square
                "search_seconds_per_photo": round((seconds["auto_crop"] - seconds["centre_crop"]) / len(rows), 4),
@@ -238,6 +244,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--batch-size", type=int, default=16)
     parser.add_argument("--device", default="auto", help="cpu, cuda, ... (default: cuda when available)")
+    parser.add_argument("--locator", metavar="PATH", help="object locator for the automatic crop (default: the one "
+                        "trained beside the checkpoint, if any, else S-Net's window search; none: the search)")
     args = parser.parse_args(argv)
     if min(args.objects, args.views, args.batch_size) < 1 or not 0 < args.max_area <= 1 or min(args.frame) < 16:
         print("error: need --objects, --views, --batch-size ≥ 1, 0 < --max-area ≤ 1, --frame ≥ 16 px", file=sys.stderr)
@@ -251,10 +259,20 @@ def main(argv: list[str] | None = None) -> int:
         print(NO_MODEL if ckpt is None else f"error: --ckpt {ckpt} does not exist", file=sys.stderr)
         return 2
     device = ("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device
+    from psvh.predict.locator import locator_path
+
+    locator = None if args.locator == "none" else Path(args.locator) if args.locator else locator_path(ckpt)
+    if locator is not None and not locator.is_file():
+        if args.locator:
+            print(f"error: --locator {locator} does not exist", file=sys.stderr)
+            return 2
+        locator = None
+    print(f"automatic crop: {'object locator ' + str(locator) if locator else 'S-Net window search'}")
     out = args.out or output_root() / "crop_bench" / time.strftime("%Y-%m-%d_%H-%M-%S")
     try:
         summary = run_crop_bench(ckpt, out, objects=args.objects, views=args.views, frame=tuple(args.frame),
-                                 max_area=args.max_area, seed=args.seed, batch_size=args.batch_size, device=device)
+                                 max_area=args.max_area, seed=args.seed, batch_size=args.batch_size, device=device,
+                                 locator=locator)
     except CheckpointError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -11,18 +11,9 @@ import numpy as np
 from PIL import Image
 
 from psvh.data.r2n2 import ALPHA_THRESHOLD
+from psvh.data.scenes import cover, paste_sprite
 from psvh.predict.autocrop import mask_boxes
 from psvh.predict.images import square_crop
-
-
-def cover(photo: np.ndarray, width: int, height: int, rng: np.random.Generator) -> np.ndarray:
-    """uint8 (height, width, 3): ``photo`` (H, W, 3) scaled to cover the frame, a random crop of it."""
-    h, w = photo.shape[:2]
-    scale = max(width / w, height / h)
-    size = (max(width, round(w * scale)), max(height, round(h * scale)))
-    big = np.asarray(Image.fromarray(photo).resize(size, Image.Resampling.BICUBIC))
-    y, x = rng.integers(size[1] - height + 1), rng.integers(size[0] - width + 1)
-    return big[y:y + height, x:x + width]
 
 
 def paste_view(rgba: np.ndarray, background: np.ndarray, rng: np.random.Generator,
@@ -31,26 +22,17 @@ def paste_view(rgba: np.ndarray, background: np.ndarray, rng: np.random.Generato
 
     The object box (``alpha > ALPHA_THRESHOLD``) gets the longer side ``u·sqrt(max_area·W·H)``, u ~ U(0.6, 1),
     so it covers at most ``max_area`` of the frame; its position is in the outer 30 % of the free range on each
-    axis (off-centre), wholly inside. Returns the photo (H, W, 3) uint8 and the pasted object's box
-    ``[x0, y0, x1, y1]`` (x1/y1 exclusive) measured on the pasted alpha."""
+    axis (off-centre), wholly inside (:func:`psvh.data.scenes.paste_sprite`). Returns the photo (H, W, 3) uint8
+    and the pasted object's box ``[x0, y0, x1, y1]`` (x1/y1 exclusive) measured on the pasted alpha."""
     height, width = background.shape[:2]
     (box,), _ = mask_boxes((rgba[..., 3] > ALPHA_THRESHOLD)[None])
-    (cut,), _ = mask_boxes((rgba[..., 3] > 0)[None])                       # soft edges come along
     longer = max(box[2] - box[0], box[3] - box[1])
     scale = rng.uniform(0.6, 1.0) * np.sqrt(max_area * width * height) / longer
-    sprite = Image.fromarray(rgba[cut[1]:cut[3], cut[0]:cut[2]])
-    size = (min(width, max(1, round(sprite.width * scale))), min(height, max(1, round(sprite.height * scale))))
-    sprite = np.asarray(sprite.resize(size, Image.Resampling.LANCZOS), np.float32) / 255.0  # premultiplied inside
-    x = round((rng.uniform(0.0, 0.3) + 0.7 * rng.integers(2)) * (width - size[0]))
-    y = round((rng.uniform(0.0, 0.3) + 0.7 * rng.integers(2)) * (height - size[1]))
-    frame = background.astype(np.float32) / 255.0
-    region = frame[y:y + size[1], x:x + size[0]]
-    alpha = sprite[..., 3:]
-    region[:] = sprite[..., :3] * alpha + region * (1.0 - alpha)
-    layer = np.zeros((height, width), bool)
-    layer[y:y + size[1], x:x + size[0]] = alpha[..., 0] * 255.0 > ALPHA_THRESHOLD
-    (pasted,), _ = mask_boxes(layer[None])
-    return (np.clip(frame, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8), pasted.tolist()
+    fx = rng.uniform(0.0, 0.3) + 0.7 * rng.integers(2)
+    fy = rng.uniform(0.0, 0.3) + 0.7 * rng.integers(2)
+    photo, mask = paste_sprite(rgba, background, scale, fx, fy)
+    (pasted,), _ = mask_boxes(mask[None])
+    return photo, pasted.tolist()
 
 
 def paste_centred(rgba: np.ndarray, background: np.ndarray, square, size: int = 128) -> np.ndarray:

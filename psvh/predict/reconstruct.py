@@ -23,6 +23,7 @@ import torch
 
 from psvh.geometry import pose_to_rt
 from psvh.predict import autocrop, window_search
+from psvh.predict.locator import locate_photo
 from psvh.predict.images import INPUT_SIZE, ImageError, Photo, Prepared, prepare, read_photo
 from psvh.predict.prediction import Prediction
 from psvh.predict.writers import RerunWriter, Writer, default_writers
@@ -70,14 +71,15 @@ def search_photo(model, photo: Photo, device: str | torch.device = "cpu") -> win
 
 
 def crop_photos(model, photos: Sequence[Photo], *, bbox: tuple[int, int, int, int] | None = None,
-                focal: float | None = None, crop: str = "alpha",
-                device: str | torch.device = "cpu") -> list[Prepared | ImageError]:
+                focal: float | None = None, crop: str = "alpha", device: str | torch.device = "cpu",
+                locator: torch.nn.Module | None = None) -> list[Prepared | ImageError]:
     """Each photo's network input, with its square chosen by ``bbox`` (for every photo) if given, else by
     ``crop``: ``centre`` the largest centred square; ``alpha`` (the default) the square around the object's
     alpha box (:mod:`psvh.predict.autocrop`, R2N2's margin) where the alpha is meaningful, else the centred
     square; ``auto`` as ``alpha``, but without alpha the box that S-Net's window search finds
     (:func:`search_photo`), with R2N2's margin, and the centred square, with a logged warning, where no
-    window's silhouette has an object. The search is opt-in: the cpu preset's S-Net does not segment on
+    window's silhouette has an object; with a ``locator`` (:mod:`psvh.predict.locator`), the box it finds
+    instead (``crop_method`` ``locator``). The S-Net search is opt-in: the cpu preset's S-Net does not segment on
     backgrounds unlike training's, and the search then picks wrong windows (on the authors' 8 demo inputs,
     which are already framed, it chose a part of the image for most of them). K follows the square as
     for ``bbox`` (:func:`psvh.predict.images.prepare`). Returns one :class:`Prepared` per photo, or the
@@ -94,11 +96,13 @@ def crop_photos(model, photos: Sequence[Photo], *, bbox: tuple[int, int, int, in
                 boxes[n] = (box, "alpha")
             elif crop == "alpha":
                 out[n] = prepare(photo, None, focal)
-            elif (found := search_photo(model, photo, device).box) is not None:
-                boxes[n] = (found, "silhouette")
+            elif (found := (search_photo(model, photo, device) if locator is None
+                            else locate_photo(locator, photo.rgb, device)).box) is not None:
+                boxes[n] = (found, "silhouette" if locator is None else "locator")
             else:
-                log.warning("%s: S-Net's window search found no object (no pixel with p > %s in any window); "
-                            "using the largest centred square (pass --bbox to choose the box)", photo.path,
+                log.warning("%s: %s found no object (no pixel with p > %s); using the largest centred square "
+                            "(pass --bbox to choose the box)", photo.path,
+                            "S-Net's window search" if locator is None else "the object locator",
                             autocrop.SILHOUETTE_THRESHOLD)
                 out[n] = prepare(photo, None, focal)
         except ImageError as exc:
@@ -139,10 +143,11 @@ def predict_images(paths: Sequence[str | os.PathLike], model, out_dir: str | os.
                    crop: str = "alpha", batch_size: int = 16, threshold: float = 0.4, category: int | None = None,
                    device: str | torch.device = "cpu", progress: bool | None = None,
                    writers: list[Writer] | None = None, mesh_formats: Sequence[str] = ("obj",),
-                   vertex_colors: bool = False) -> dict:
+                   vertex_colors: bool = False, locator: torch.nn.Module | None = None) -> dict:
     """Reconstruct every image in ``paths`` with ``model`` (a :class:`psvh.model.PSVHModel`; ``hull``:
     ``predicted`` or ``none``, as the model was trained; ``refine``: V⁺, else V) into ``out_dir``; each square
-    chosen by ``bbox``, else ``crop`` (``alpha``, ``auto`` or ``centre``: :func:`crop_photos`).
+    chosen by ``bbox``, else ``crop`` (``alpha``, ``auto`` or ``centre``: :func:`crop_photos`; ``locator``: the
+    object locator ``auto`` uses, None for S-Net's window search).
 
     ``writers`` default to :func:`psvh.predict.writers.default_writers` at ``threshold`` (meshes in
     ``mesh_formats``, GLB/PLY coloured from the input view with ``vertex_colors``); each is closed at the
@@ -183,7 +188,8 @@ def predict_images(paths: Sequence[str | os.PathLike], model, out_dir: str | os.
                     print(f"error: {exc}", file=sys.stderr)
                     bar.update(1)
             chunk: list[tuple[Path, str, Prepared]] = []
-            preps = crop_photos(model, [r[2] for r in read], bbox=bbox, focal=focal, crop=crop, device=device)
+            preps = crop_photos(model, [r[2] for r in read], bbox=bbox, focal=focal, crop=crop, device=device,
+                                locator=locator)
             for (path, name, _), prep in zip(read, preps):
                 if isinstance(prep, ImageError):
                     result["failed"][str(path)] = str(prep)

@@ -57,8 +57,9 @@ def search_windows(width: int, height: int, scales: Sequence[float] = SCALES,
     """(M, 4) int64 candidate windows of a ``width`` × ``height`` image, in original pixels: first the whole
     image padded to a square (:func:`~psvh.predict.autocrop.padded_square`), then for each scale ``s`` the
     squares of side ``max(1, round(min(W, H) · s))`` inside the image at offsets :func:`grid_positions` with step
-    ``stride · side`` on each axis (row-major: y outer, x inner). Every pixel lies in a window of every size."""
-    if not scales or any(not 0.0 < s <= 1.0 for s in scales):
+    ``stride · side`` on each axis (row-major: y outer, x inner). Every pixel lies in a window of every size.
+    ``scales=()``: the padded square alone."""
+    if any(not 0.0 < s <= 1.0 for s in scales):  # none: the padded square alone (the object locator's first look)
         raise ValueError(f"scales must be fractions in (0, 1], got {list(scales)}")
     if not 0.0 < stride <= 1.0:
         raise ValueError(f"stride must be in (0, 1], got {stride}")

@@ -1,0 +1,169 @@
+"""Photos with one object anywhere in them: an R2N2 RGBA rendering pasted on a natural background at a given
+scale and place, and the object's mask, as the object locator (:mod:`psvh.predict.locator`) is trained on them
+and as the crop benchmark (:mod:`psvh.predict.paste`) builds its photos.
+
+Arrays are uint8 (H, W, C) with row = y, column = x; boxes ``[x0, y0, x1, y1]`` in pixels of the photo, x1/y1
+exclusive (:mod:`psvh.predict.autocrop`); the object is where the pasted alpha exceeds
+:data:`~psvh.data.r2n2.ALPHA_THRESHOLD` (the training silhouettes' rule).
+
+:func:`locator_sample` is one training pair of the locator: the photo seen through a square window and resized to
+the S² network input with the one function inference uses (:func:`psvh.predict.images.square_crop`), either the
+whole photo padded to a square (the locator's first look at a photo) or a square around the object at about
+R2N2's scale, jittered (its second look); the target is the object's mask through the same window.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from PIL import Image
+from torch.utils.data import IterableDataset, get_worker_info
+
+from psvh.data.r2n2 import ALPHA_THRESHOLD
+
+FRAME_SIDES = (224, 512)     # a training photo's longer side, px (uniform)
+ASPECTS = (0.6, 1.0)         # its shorter ÷ longer side (uniform; landscape or portrait with equal odds)
+OBJECT_FILLS = (0.12, 0.9)   # the object's longer side ÷ the photo's shorter side (log-uniform)
+SECOND_LOOK = 0.5            # share of samples seen through a square around the object (else the padded photo)
+SECOND_LOOK_JITTER = 0.25    # that square's side and centre jitter, as a fraction of its side
+
+
+def object_box(alpha: np.ndarray, threshold: int = ALPHA_THRESHOLD) -> list[int] | None:
+    """``[x0, y0, x1, y1]`` of ``alpha > threshold`` in an (H, W) uint8 alpha; None where nothing is above it."""
+    ys, xs = np.nonzero(np.asarray(alpha) > threshold)
+    if not len(xs):
+        return None
+    return [int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1]
+
+
+def paste_sprite(rgba: np.ndarray, background: np.ndarray, scale: float, fx: float,
+                 fy: float) -> tuple[np.ndarray, np.ndarray]:
+    """``rgba`` (h, w, 4) uint8 scaled by ``scale`` and blended over ``background`` (H, W, 3) uint8 by its alpha.
+
+    The sprite is the part of ``rgba`` with ``alpha > 0`` (soft edges come along), resized (Lanczos) to
+    ``round(scale · its size)`` (at most the frame), and placed at ``x = round(fx · (W − width))``,
+    ``y = round(fy · (H − height))``: fx = fy = 0 top left, 1 bottom right, wholly inside. Returns the photo
+    (H, W, 3) uint8 and the object's mask (H, W) bool, ``pasted alpha · 255 > ALPHA_THRESHOLD``."""
+    height, width = background.shape[:2]
+    ys, xs = np.nonzero(rgba[..., 3] > 0)
+    if not len(xs):
+        raise ValueError("rgba has no pixel with alpha > 0: nothing to paste")
+    sprite = Image.fromarray(rgba[ys.min():ys.max() + 1, xs.min():xs.max() + 1])
+    size = (min(width, max(1, round(sprite.width * scale))), min(height, max(1, round(sprite.height * scale))))
+    sprite = np.asarray(sprite.resize(size, Image.Resampling.LANCZOS), np.float32) / 255.0  # premultiplied inside
+    x, y = round(fx * (width - size[0])), round(fy * (height - size[1]))
+    frame = background.astype(np.float32) / 255.0
+    region = frame[y:y + size[1], x:x + size[0]]
+    alpha = sprite[..., 3:]
+    region[:] = sprite[..., :3] * alpha + region * (1.0 - alpha)
+    mask = np.zeros((height, width), bool)
+    mask[y:y + size[1], x:x + size[0]] = alpha[..., 0] * 255.0 > ALPHA_THRESHOLD
+    return (np.clip(frame, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8), mask
+
+
+def cover(photo: np.ndarray, width: int, height: int, rng: np.random.Generator) -> np.ndarray:
+    """uint8 (height, width, 3): ``photo`` (H, W, 3) scaled to cover the frame, a random crop of it."""
+    h, w = photo.shape[:2]
+    scale = max(width / w, height / h)
+    size = (max(width, round(w * scale)), max(height, round(h * scale)))
+    big = np.asarray(Image.fromarray(photo).resize(size, Image.Resampling.BICUBIC))
+    y, x = rng.integers(size[1] - height + 1), rng.integers(size[0] - width + 1)
+    return big[y:y + height, x:x + width]
+
+
+def _clipped(canvas_size: int, left: int, top: int, width: int, height: int):
+    """The overlap of a ``width`` × ``height`` layer at (left, top) with a ``canvas_size``² canvas, as
+    (canvas slices, layer slices); None where they do not overlap."""
+    x0, y0, x1, y1 = max(left, 0), max(top, 0), min(left + width, canvas_size), min(top + height, canvas_size)
+    if x0 >= x1 or y0 >= y1:
+        return None
+    return (slice(y0, y1), slice(x0, x1)), (slice(y0 - top, y1 - top), slice(x0 - left, x1 - left))
+
+
+def locator_sample(rgba: np.ndarray, backgrounds: list[np.ndarray], rng: np.random.Generator,
+                   size: int = 128) -> tuple[np.ndarray, np.ndarray]:
+    """One training pair of the object locator (module docstring) as the locator sees it: the input
+    (size, size, 3) uint8 and the target (size, size) float32 in {0, 1}, the object's pixels.
+
+    The photo is a random frame (:data:`FRAME_SIDES`, :data:`ASPECTS`) on a random background (mirrored half the
+    time) with ``rgba``'s object at a random scale (:data:`OBJECT_FILLS`, its longer side ÷ the frame's shorter
+    side) and place, wholly inside. The window is, with odds :data:`SECOND_LOOK`, a square around the object
+    whose side makes the object span :data:`~psvh.predict.autocrop.R2N2_FILL` of it, jittered in side and
+    centre by :data:`SECOND_LOOK_JITTER` (the object kept inside), else the whole frame padded to a white
+    square. Rendered at the window's resolution directly (background bicubic, object Lanczos, white outside the
+    frame), not through a full-size photo: the same picture as ``square_crop`` of that photo up to resampling,
+    ten times cheaper."""
+    from psvh.predict.autocrop import R2N2_FILL
+
+    box = object_box(rgba[..., 3])
+    if box is None:
+        raise ValueError("rgba has no object pixel (alpha > ALPHA_THRESHOLD)")
+    ys, xs = np.nonzero(rgba[..., 3] > 0)
+    cut = rgba[ys.min():ys.max() + 1, xs.min():xs.max() + 1]             # soft edges come along
+    longer = int(rng.integers(FRAME_SIDES[0], FRAME_SIDES[1] + 1))
+    shorter = max(32, round(longer * rng.uniform(*ASPECTS)))
+    width, height = (longer, shorter) if rng.random() < 0.5 else (shorter, longer)
+    fill = np.exp(rng.uniform(np.log(OBJECT_FILLS[0]), np.log(OBJECT_FILLS[1])))
+    scale = fill * min(width, height) / max(box[2] - box[0], box[3] - box[1])   # rgba px → frame px
+    sprite_w, sprite_h = min(width, cut.shape[1] * scale), min(height, cut.shape[0] * scale)
+    x, y = rng.random() * (width - sprite_w), rng.random() * (height - sprite_h)   # sprite's corner, frame px
+    ox0, oy0 = x + (box[0] - xs.min()) * scale, y + (box[1] - ys.min()) * scale    # object box, frame px
+    ox1, oy1 = x + (box[2] - xs.min()) * scale, y + (box[3] - ys.min()) * scale
+    if rng.random() < SECOND_LOOK:
+        object_side = max(ox1 - ox0, oy1 - oy0)
+        side = object_side / R2N2_FILL * np.exp(rng.uniform(-SECOND_LOOK_JITTER, SECOND_LOOK_JITTER))
+        slack = max(0.0, (side - object_side) / 2)                          # shifts that keep the object inside
+        cx = (ox0 + ox1) / 2 + np.clip(rng.uniform(-1, 1) * SECOND_LOOK_JITTER * side, -slack, slack)
+        cy = (oy0 + oy1) / 2 + np.clip(rng.uniform(-1, 1) * SECOND_LOOK_JITTER * side, -slack, slack)
+        left, top = cx - side / 2, cy - side / 2
+    else:
+        side = float(max(width, height))
+        left, top = (width - side) / 2, (height - side) / 2
+    k = size / side                                                          # frame px → window px
+    canvas = np.ones((size, size, 3), np.float32)
+    photo = backgrounds[int(rng.integers(len(backgrounds)))]
+    frame_w, frame_h = max(1, round(width * k)), max(1, round(height * k))
+    background = cover(photo[:, ::-1] if rng.random() < 0.5 else photo, frame_w, frame_h, rng)
+    where = _clipped(size, round(-left * k), round(-top * k), frame_w, frame_h)
+    if where is not None:
+        canvas[where[0]] = background[where[1]].astype(np.float32) / 255.0
+    target = np.zeros((size, size), np.float32)
+    sw, sh = max(1, round(sprite_w * k)), max(1, round(sprite_h * k))
+    sprite = np.asarray(Image.fromarray(cut).resize((sw, sh), Image.Resampling.LANCZOS), np.float32) / 255.0
+    where = _clipped(size, round((x - left) * k), round((y - top) * k), sw, sh)
+    if where is not None:
+        layer, alpha = sprite[where[1]][..., :3], sprite[where[1]][..., 3:]
+        canvas[where[0]] = layer * alpha + canvas[where[0]] * (1.0 - alpha)    # premultiplied inside
+        target[where[0]] = alpha[..., 0] * 255.0 > ALPHA_THRESHOLD
+    return (np.clip(canvas, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8), target
+
+
+class LocatorScenes(IterableDataset):
+    """An endless stream of :func:`locator_sample` pairs as tensors: ``image`` (3, S, S) float32 in [0, 1] and
+    ``mask`` (1, S, S) float32 in [0, 1].
+
+    views: (M, V, h, w, 4) uint8 RGBA renderings (a split's :class:`~psvh.data.dataset.ModelIndex` ``rgba``, e.g.
+    memory-mapped); backgrounds: uint8 (H, W, 3) photos (the training pool). Deterministic per ``seed``: loader
+    worker ``k`` of ``n`` draws from ``default_rng([seed, k, n])``."""
+
+    def __init__(self, views: np.ndarray, backgrounds: list[np.ndarray], seed: int = 0, size: int = 128):
+        super().__init__()
+        if views.ndim != 5 or views.shape[-1] != 4:
+            raise ValueError(f"views must be (M, V, h, w, 4) RGBA, got shape {views.shape}")
+        if not backgrounds:
+            raise ValueError("LocatorScenes needs at least one background photo")
+        self.views, self.backgrounds, self.seed, self.size = views, backgrounds, int(seed), int(size)
+
+    def __iter__(self):
+        info = get_worker_info()
+        worker, workers = (0, 1) if info is None else (info.id, info.num_workers)
+        rng = np.random.default_rng([self.seed, worker, workers])
+        models, views = self.views.shape[:2]
+        while True:
+            rgba = np.asarray(self.views[int(rng.integers(models)), int(rng.integers(views))])
+            if object_box(rgba[..., 3]) is None:       # an empty rendering teaches nothing about where objects are
+                continue
+            image, mask = locator_sample(rgba, self.backgrounds, rng, self.size)
+            # numpy, not torch, for the conversion: small torch ops in the loader wake the intra-op thread pool
+            yield {"image": torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1), np.float32) / 255.0),
+                   "mask": torch.from_numpy(mask[None])}

@@ -1,0 +1,161 @@
+"""The object locator: where the object is in a photo, for the automatic crop of ``python -m psvh.predict``.
+
+S-Net learns silhouettes of objects framed as R2N2 frames them, on white or on the training photos; in a photo
+where the object covers a tenth of the frame, off-centre, its silhouette is unreliable (README: Predict). The
+locator is a second net of S-Net's shape (the model's own ``model.snet`` config, started from its trained
+weights) finetuned on photos built for the purpose (:mod:`psvh.data.scenes`): a training-split rendering pasted
+at a random scale and place on a training-pool background photo, seen through the windows the crop uses — the
+whole photo padded to a white square, and a square around the object at about R2N2's scale. It answers one
+question per pixel of the 128² window: is this the object?
+
+``python -m psvh.predict.locator --ckpt MODEL.ckpt [--steps 600]`` trains it into ``<MODEL dir>/locator/``
+(``final.ckpt`` and ``locator.yaml``, the settings and the model it started from; resumable from
+``last.ckpt``), where ``python -m psvh.predict --crop auto`` finds it (:func:`locator_path`).
+:func:`locate_photo` is the crop's search with it: one look at the padded photo, the largest connected
+component of ``p > 0.5`` as the object box, then one more look in the square with R2N2's margin around that
+box (:func:`psvh.predict.window_search.search_object_box` with no window grid).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+log = logging.getLogger(__name__)
+
+LOCATOR_DIR = "locator"   # beside the model's final.ckpt
+STEPS = 600
+BATCH_SIZE = 32
+LR = 1e-3
+
+
+def locator_path(model_ckpt: str | Path) -> Path:
+    """Where the locator of the model at ``model_ckpt`` is (or will be) trained: ``<its folder>/locator/final.ckpt``."""
+    return Path(model_ckpt).resolve().parent / LOCATOR_DIR / "final.ckpt"
+
+
+def build_locator(snet_config, state_dict: dict | None = None) -> nn.Module:
+    """An S-Net of ``snet_config`` (the ``model.snet`` node), with ``state_dict`` loaded when given."""
+    from hydra.utils import instantiate
+
+    net = instantiate(snet_config)
+    if state_dict is not None:
+        net.load_state_dict(state_dict)
+    return net
+
+
+def _model_snet_state(state_dict: dict) -> dict:
+    """The ``model.snet.*`` weights of a psvh stage checkpoint's state dict, without that prefix."""
+    prefix = "model.snet."
+    out = {k[len(prefix):]: v for k, v in state_dict.items() if k.startswith(prefix)}
+    if not out:
+        raise KeyError("no model.snet.* weights")
+    return out
+
+
+def train_locator(model_ckpt: str | Path, steps: int = STEPS, batch_size: int = BATCH_SIZE, lr: float = LR,
+                  seed: int = 0, out: str | Path | None = None) -> Path:
+    """Train the locator of the model at ``model_ckpt`` (module docstring) for ``steps`` steps of ``batch_size``
+    scenes from that model's own training split and training background pool; returns its ``final.ckpt``
+    (reused when present, resumed from ``last.ckpt`` when interrupted)."""
+    import lightning as L
+    from hydra.utils import instantiate
+    from lightning.pytorch.callbacks import ModelCheckpoint
+    from omegaconf import OmegaConf
+    from torch.utils.data import DataLoader
+
+    from psvh.data.backgrounds import load_backgrounds
+    from psvh.data.scenes import LocatorScenes
+    from psvh.io import atomic_write_text
+    from psvh.model import read_checkpoint
+    from psvh.precision import cpu_precision, cuda_precision
+    from psvh.stages.locate import LocateModule
+
+    final = Path(out) / "final.ckpt" if out is not None else locator_path(model_ckpt)
+    folder = final.parent
+    if final.is_file():
+        log.info("locator: reusing %s", final)
+        return final
+    stored = read_checkpoint(model_ckpt)
+    cfg = OmegaConf.create(stored["psvh"]["config"])
+    datamodule = instantiate(cfg.data)
+    datamodule.setup("fit")
+    views = datamodule.datasets["train"].index.rgba
+    backgrounds = load_backgrounds(cfg.data.get("backgrounds_dir"), pool="train")
+    folder.mkdir(parents=True, exist_ok=True)
+    settings = {"model_ckpt": str(Path(model_ckpt).resolve()), "steps": int(steps), "batch_size": int(batch_size),
+                "lr": float(lr), "seed": int(seed), "train_views": list(views.shape[:2]),
+                "backgrounds": len(backgrounds), "snet": OmegaConf.to_container(cfg.model.snet, resolve=True)}
+    atomic_write_text(folder / "locator.yaml", OmegaConf.to_yaml(OmegaConf.create(settings)))
+    L.seed_everything(seed, workers=True, verbose=False)
+    net = build_locator(cfg.model.snet, _model_snet_state(stored["state_dict"]))
+    module = LocateModule(net, lr=lr, total_steps=steps)
+    loader = DataLoader(LocatorScenes(views, backgrounds, seed=seed), batch_size=batch_size, num_workers=0)
+    cuda = torch.cuda.is_available()
+    last = folder / "last.ckpt"
+    trainer = L.Trainer(max_steps=steps, accelerator="gpu" if cuda else "cpu", devices=1, logger=False,
+                        precision=cuda_precision() if cuda else cpu_precision(), enable_model_summary=False,
+                        callbacks=[ModelCheckpoint(dirpath=str(folder), filename="last", every_n_train_steps=100,
+                                                   save_top_k=-1, enable_version_counter=False)],
+                        default_root_dir=str(folder))
+    started = time.perf_counter()
+    trainer.fit(module, loader, ckpt_path=str(last) if last.is_file() else None)
+    if trainer.interrupted:
+        raise KeyboardInterrupt(f"locator training interrupted; rerun to resume from {last}")
+    trainer.save_checkpoint(final)
+    log.info("locator: %d steps in %.1f s → %s", steps, time.perf_counter() - started, final)
+    return final
+
+
+def load_locator(path: str | Path, device: str | torch.device = "cpu") -> nn.Module:
+    """The trained locator net at ``path`` (a :func:`train_locator` ``final.ckpt``) in eval mode on ``device``."""
+    from omegaconf import OmegaConf
+
+    path = Path(path)
+    settings = OmegaConf.load(path.parent / "locator.yaml")
+    state = torch.load(path, map_location="cpu", weights_only=False)["state_dict"]
+    net = build_locator(settings.snet, {k.removeprefix("net."): v for k, v in state.items() if k.startswith("net.")})
+    return net.eval().to(device)
+
+
+def locate_photo(net: nn.Module, rgb, device: str | torch.device = "cpu"):
+    """The object box of the PIL RGB image ``rgb`` by the locator ``net`` (module docstring): a
+    :class:`psvh.predict.window_search.Found` (``box`` None where no pixel of the padded photo is above 0.5)."""
+    from psvh.predict import window_search
+
+    def probabilities(windows: np.ndarray) -> np.ndarray:
+        with torch.inference_mode():
+            logits = net(window_search.window_images(rgb, windows).to(device))
+            return torch.sigmoid(logits.float())[:, 0].cpu().numpy()
+
+    return window_search.search_object_box(*rgb.size, probabilities, scales=())
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m psvh.predict.locator", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--ckpt", type=Path, help="the model (default: the one python -m psvh.predict uses)")
+    parser.add_argument("--steps", type=int, default=STEPS)
+    parser.add_argument("--batch-size", type=int, default=BATCH_SIZE)
+    parser.add_argument("--lr", type=float, default=LR)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    from psvh.predict.checkpoint import NO_MODEL, default_checkpoint
+
+    ckpt = args.ckpt or default_checkpoint()
+    if ckpt is None:
+        print(NO_MODEL, file=sys.stderr)
+        return 1
+    print(train_locator(ckpt, args.steps, args.batch_size, args.lr, args.seed))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,80 @@
+"""``psvh.data.scenes``: the object locator's training pairs hold the object where the target says, through the
+windows the crop looks through."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from psvh.data import scenes
+from psvh.data.scenes import LocatorScenes, locator_sample, object_box, paste_sprite
+from psvh.predict.autocrop import R2N2_FILL
+
+RED = (250, 20, 20)
+
+
+def red_view(x0=40, y0=30, x1=90, y1=110) -> np.ndarray:
+    """A 137² RGBA rendering of an opaque red box."""
+    rgba = np.zeros((137, 137, 4), np.uint8)
+    rgba[y0:y1, x0:x1] = (*RED, 255)
+    return rgba
+
+
+def is_red(image: np.ndarray) -> np.ndarray:
+    return (image[..., 0] > 200) & (image[..., 1] < 80) & (image[..., 2] < 80)
+
+
+def test_object_box_by_hand():
+    alpha = np.zeros((10, 20), np.uint8)
+    alpha[2:5, 3:9] = 200
+    alpha[7, 15] = 100                                              # below the threshold: not the object
+    assert object_box(alpha) == [3, 2, 9, 5]
+    assert object_box(np.zeros((4, 4), np.uint8)) is None
+
+
+@pytest.mark.parametrize("fx,fy", [(0.0, 0.0), (1.0, 1.0), (0.25, 0.75)])
+def test_paste_sprite_puts_the_scaled_object_where_its_fractions_say(fx, fy):
+    background = np.full((300, 400, 3), 60, np.uint8)
+    photo, mask = paste_sprite(red_view(), background, 2.0, fx, fy)  # 50 × 80 → 100 × 160
+    x, y = round(fx * (400 - 100)), round(fy * (300 - 160))
+    assert object_box(mask.astype(np.uint8) * 255) == [x, y, x + 100, y + 160]
+    np.testing.assert_array_equal(is_red(photo), mask)
+    assert (photo[~mask] == 60).all()
+
+
+def test_locator_sample_target_is_the_object_and_the_object_is_inside(monkeypatch):
+    backgrounds = [np.full((200, 260, 3), (20, 60, 200), np.uint8)]   # blue photos: the object is the red
+    rng = np.random.default_rng(0)
+    seen = {"padded": 0, "second": 0}
+    for _ in range(40):
+        image, target = locator_sample(red_view(), backgrounds, rng)
+        assert image.shape == (128, 128, 3) and target.shape == (128, 128) and set(np.unique(target)) <= {0.0, 1.0}
+        red = is_red(image)
+        assert (red & (target == 0)).sum() <= 0.1 * max(1, target.sum())  # resampling edges only
+        assert (target == 1).sum() > 0 and (red[target == 1]).mean() > 0.8
+        white = (image > 245).all(axis=2)
+        if white.any():                                               # the padding of the whole frame
+            seen["padded"] += 1
+        else:
+            seen["second"] += 1
+            ys, xs = np.nonzero(target)
+            longer = max(xs.max() - xs.min() + 1, ys.max() - ys.min() + 1)
+            jitter = np.exp(scenes.SECOND_LOOK_JITTER)
+            assert R2N2_FILL * 128 / jitter - 3 <= longer <= R2N2_FILL * 128 * jitter + 3
+    assert seen["padded"] > 5 and seen["second"] > 5
+
+
+def test_scenes_are_deterministic_per_seed_and_skip_empty_views():
+    views = np.stack([np.stack([red_view(), np.zeros((137, 137, 4), np.uint8)])] * 3)   # (3, 2, 137, 137, 4)
+    backgrounds = [np.full((150, 150, 3), 90, np.uint8)]
+    a, b, c = (iter(LocatorScenes(views, backgrounds, seed=s)) for s in (1, 1, 2))
+    first = [next(a) for _ in range(6)]
+    again = [next(b) for _ in range(6)]
+    other = next(c)
+    for x, y in zip(first, again):
+        assert x["image"].shape == (3, 128, 128) and x["mask"].shape == (1, 128, 128)
+        assert x["image"].equal(y["image"]) and x["mask"].equal(y["mask"])
+        assert x["mask"].sum() > 0                                    # an empty rendering never comes out
+    assert not other["image"].equal(first[0]["image"])
+    with pytest.raises(ValueError, match="RGBA"):
+        LocatorScenes(views[..., :3], backgrounds)

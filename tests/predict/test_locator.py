@@ -1,0 +1,85 @@
+"""``psvh.predict.locator``: the automatic crop with an object locator finds a small, off-centre object within
+4 px (with a locator that sees perfectly), and a locator trains, saves, resumes and loads."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+from torch import nn
+
+from psvh.predict.locator import load_locator, locate_photo, locator_path, train_locator
+from psvh.stages.locate import locator_loss
+
+
+class DarkIsObject(nn.Module):
+    """An oracle locator for photos of a black object on white: logits of 'the pixel is dark'."""
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        return (0.5 - image.mean(dim=1, keepdim=True)) * 40.0
+
+
+def photo_with(box, size=(400, 300)) -> Image.Image:
+    canvas = np.full((size[1], size[0], 3), 255, np.uint8)
+    canvas[box[1]:box[3], box[0]:box[2]] = 0
+    return Image.fromarray(canvas)
+
+
+@pytest.mark.parametrize("box", [[12, 20, 70, 95], [300, 200, 390, 290], [150, 40, 260, 120]])
+def test_oracle_locator_box_within_4px_of_the_object(box):
+    found = locate_photo(DarkIsObject(), photo_with(box))
+    assert found.box is not None and found.windows == 2                # the padded photo, then the margin square
+    assert max(abs(a - b) for a, b in zip(found.box, box)) <= 4
+
+
+def test_nothing_found_on_an_empty_photo():
+    assert locate_photo(DarkIsObject(), Image.new("RGB", (200, 120), (255, 255, 255))).box is None
+
+
+def test_crop_photos_with_a_locator_crops_around_its_box(model):
+    from psvh.predict.images import Photo
+    from psvh.predict.reconstruct import crop_photos
+
+    box = [250, 30, 330, 110]
+    photo = Photo(path=Path("photo.png"), rgb=photo_with(box), alpha=None)
+    (prep,) = crop_photos(model, [photo], crop="auto", locator=DarkIsObject())
+    assert prep.crop_method == "locator"
+    assert max(abs(a - b) for a, b in zip(prep.object_box, box)) <= 4
+
+
+def test_locator_loss_by_hand():
+    logits, target = torch.zeros(1, 1, 4, 4), torch.zeros(1, 1, 4, 4)
+    target[..., :2, :2] = 1                                           # 4 of 16 pixels
+    # BCE at p = ½ is ln 2 everywhere; Dice: overlap 4·½ = 2, Σp = 8, Σt = 4 → 1 − (2·2 + 1)/(8 + 4 + 1)
+    assert math.isclose(float(locator_loss(logits, target)), math.log(2) + 1 - 5 / 13, rel_tol=1e-6)
+    sure = torch.where(target > 0, 20.0, -20.0)
+    assert float(locator_loss(sure, target)) < 1e-3
+
+
+def test_train_save_reuse_and_load(tmp_path, tiny_overrides, compose_psvh):
+    from omegaconf import OmegaConf
+
+    from psvh.model import build_model
+
+    cfg = compose_psvh("+stage=finetune", *tiny_overrides, output_root=tmp_path)
+    model = build_model(cfg.model, cfg.hull)
+    ckpt = tmp_path / "finetune-x" / "final.ckpt"
+    ckpt.parent.mkdir()
+    torch.save({"state_dict": {f"model.{k}": v for k, v in model.state_dict().items()},
+                "psvh": {"stage": "finetune", "config": OmegaConf.to_container(cfg, resolve=True)}}, ckpt)
+    final = train_locator(ckpt, steps=2, batch_size=2)
+    assert final == locator_path(ckpt) == tmp_path / "finetune-x" / "locator" / "final.ckpt"
+    settings = OmegaConf.load(final.parent / "locator.yaml")
+    assert settings.steps == 2 and settings.model_ckpt == str(ckpt.resolve()) and settings.train_views[0] == 2
+    mtime = final.stat().st_mtime_ns
+    assert train_locator(ckpt, steps=2, batch_size=2) == final and final.stat().st_mtime_ns == mtime  # reused
+    net = load_locator(final)
+    assert not net.training and net(torch.rand(1, 3, 128, 128)).shape == (1, 1, 128, 128)
+    # started from the model's S-Net: 2 Adam steps at lr 1e-3 move no weight by more than ~2e-3, where a fresh
+    # initialisation would differ everywhere
+    trained = dict(net.named_parameters())
+    assert all((p - trained[n]).abs().max() < 0.01 for n, p in model.snet.named_parameters())
