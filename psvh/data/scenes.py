@@ -19,6 +19,7 @@ import torch
 from PIL import Image
 from torch.utils.data import IterableDataset, get_worker_info
 
+from psvh.data.backgrounds import procedural_background
 from psvh.data.r2n2 import ALPHA_THRESHOLD
 
 FRAME_SIDES = (224, 512)     # a training photo's longer side, px (uniform)
@@ -26,6 +27,7 @@ ASPECTS = (0.6, 1.0)         # its shorter ÷ longer side (uniform; landscape or
 OBJECT_FILLS = (0.12, 0.9)   # the object's longer side ÷ the photo's shorter side (log-uniform)
 SECOND_LOOK = 0.5            # share of samples seen through a square around the object (else the padded photo)
 SECOND_LOOK_JITTER = 0.25    # that square's side and centre jitter, as a fraction of its side
+PROCEDURAL = 0.5             # share of samples on a procedural background (psvh.data.backgrounds), else a photo
 
 
 def object_box(alpha: np.ndarray, threshold: int = ALPHA_THRESHOLD) -> list[int] | None:
@@ -85,14 +87,16 @@ def locator_sample(rgba: np.ndarray, backgrounds: list[np.ndarray], rng: np.rand
     """One training pair of the object locator (module docstring) as the locator sees it: the input
     (size, size, 3) uint8 and the target (size, size) float32 in {0, 1}, the object's pixels.
 
-    The photo is a random frame (:data:`FRAME_SIDES`, :data:`ASPECTS`) on a random background (mirrored half the
-    time) with ``rgba``'s object at a random scale (:data:`OBJECT_FILLS`, its longer side ÷ the frame's shorter
+    The photo is a random frame (:data:`FRAME_SIDES`, :data:`ASPECTS`) on a random background — a photo of
+    ``backgrounds`` scaled to cover it (mirrored half the time), or with odds :data:`PROCEDURAL` a procedural one
+    (gradients, noise, textures, clutter: the training pool of a dozen photos is too few to learn "the object is
+    not the background" from) — with ``rgba``'s object at a random scale (:data:`OBJECT_FILLS`, its longer side ÷ the frame's shorter
     side) and place, wholly inside. The window is, with odds :data:`SECOND_LOOK`, a square around the object
     whose side makes the object span :data:`~psvh.predict.autocrop.R2N2_FILL` of it, jittered in side and
     centre by :data:`SECOND_LOOK_JITTER` (the object kept inside), else the whole frame padded to a white
-    square. Rendered at the window's resolution directly (background bicubic, object Lanczos, white outside the
-    frame), not through a full-size photo: the same picture as ``square_crop`` of that photo up to resampling,
-    ten times cheaper."""
+    square. Rendered at the window's resolution directly (the photo's part under the window bicubic, the object
+    Lanczos, white outside the frame), not through a full-size photo: the same picture as ``square_crop`` of
+    that photo up to resampling, at a fraction of the cost."""
     from psvh.predict.autocrop import R2N2_FILL
 
     box = object_box(rgba[..., 3])
@@ -121,12 +125,25 @@ def locator_sample(rgba: np.ndarray, backgrounds: list[np.ndarray], rng: np.rand
         left, top = (width - side) / 2, (height - side) / 2
     k = size / side                                                          # frame px → window px
     canvas = np.ones((size, size, 3), np.float32)
-    photo = backgrounds[int(rng.integers(len(backgrounds)))]
-    frame_w, frame_h = max(1, round(width * k)), max(1, round(height * k))
-    background = cover(photo[:, ::-1] if rng.random() < 0.5 else photo, frame_w, frame_h, rng)
-    where = _clipped(size, round(-left * k), round(-top * k), frame_w, frame_h)
-    if where is not None:
-        canvas[where[0]] = background[where[1]].astype(np.float32) / 255.0
+    frame = _clipped(size, round(-left * k), round(-top * k), max(1, round(width * k)), max(1, round(height * k)))
+    if rng.random() < PROCEDURAL:
+        behind = procedural_background(size, rng)
+        if frame is not None:
+            canvas[frame[0]] = behind[frame[0]].astype(np.float32) / 255.0
+    else:  # the photo scaled to cover the frame at a random offset; only its part under the window is resampled
+        photo = backgrounds[int(rng.integers(len(backgrounds)))]
+        photo = np.ascontiguousarray(photo[:, ::-1]) if rng.random() < 0.5 else photo
+        h, w = photo.shape[:2]
+        cover_scale = max(width / w, height / h)                            # photo px → frame px
+        ox, oy = rng.random() * (w * cover_scale - width), rng.random() * (h * cover_scale - height)
+        if frame is not None:                                                # white outside the frame
+            (rows, cols), _ = frame
+            footprint = ((left + cols.start / k + ox) / cover_scale, (top + rows.start / k + oy) / cover_scale,
+                         (left + cols.stop / k + ox) / cover_scale, (top + rows.stop / k + oy) / cover_scale)
+            footprint = tuple(float(np.clip(v, 0, limit)) for v, limit in zip(footprint, (w, h, w, h)))
+            part = Image.fromarray(photo).resize((cols.stop - cols.start, rows.stop - rows.start),
+                                                 Image.Resampling.BICUBIC, box=footprint)
+            canvas[rows, cols] = np.asarray(part, np.float32) / 255.0
     target = np.zeros((size, size), np.float32)
     sw, sh = max(1, round(sprite_w * k)), max(1, round(sprite_h * k))
     sprite = np.asarray(Image.fromarray(cut).resize((sw, sh), Image.Resampling.LANCZOS), np.float32) / 255.0

@@ -31,7 +31,7 @@ from torch import nn
 log = logging.getLogger(__name__)
 
 LOCATOR_DIR = "locator"   # beside the model's final.ckpt
-STEPS = 600
+STEPS = 1200
 BATCH_SIZE = 32
 LR = 1e-3
 
