@@ -21,7 +21,8 @@ measured four ways, IoU of V⁺ (V for a coarse checkpoint) at 0.4 against the G
   ``--frame`` photo and at least ~35 % of that (side factor 0.6–1), pasted off-centre (its centre in the outer
   30 % of the free range on both axes) on a held-out natural background (:mod:`psvh.data.backgrounds`, never
   seen in training), saved as JPEG (quality 95, so no alpha) and reconstructed by the predict path with the
-  automatic crop (:func:`psvh.predict.reconstruct.predict_images`, ``crop="auto"``: S-Net's window search);
+  automatic crop (:func:`psvh.predict.reconstruct.predict_images`, ``crop="auto"``: the object locator trained
+  beside the checkpoint, :mod:`psvh.predict.locator`, or ``--locator``; S-Net's window search without one);
 * ``centre_crop``: the same photos with the largest centred square (``--crop centre``), what the crop buys.
 
 The photos are deterministic per ``--seed``. ``DIR/crop_bench.json`` holds the four means, ``ratio`` =
