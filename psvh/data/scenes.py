@@ -7,9 +7,10 @@ exclusive (:mod:`psvh.predict.autocrop`); the object is where the pasted alpha e
 :data:`~psvh.data.r2n2.ALPHA_THRESHOLD` (the training silhouettes' rule).
 
 :func:`locator_sample` is one training pair of the locator: the photo seen through a square window and resized to
-the S² network input with the one function inference uses (:func:`psvh.predict.images.square_crop`), either the
-whole photo padded to a square (the locator's first look at a photo) or a square around the object at about
-R2N2's scale, jittered (its second look); the target is the object's mask through the same window.
+the S² network input, either the whole photo padded to a white square (the locator's first look at a photo) or
+a square around the object at about R2N2's scale, jittered (its second look); the target is the object's mask
+through the same window. It is rendered at the window's resolution directly, the picture that
+:func:`psvh.predict.images.square_crop` makes of the full-size photo up to resampling.
 """
 
 from __future__ import annotations
