@@ -23,7 +23,6 @@ import torch
 
 from psvh.geometry import pose_to_rt
 from psvh.predict import autocrop, window_search
-from psvh.predict.locator import locate_photo
 from psvh.predict.images import INPUT_SIZE, ImageError, Photo, Prepared, prepare, read_photo
 from psvh.predict.prediction import Prediction
 from psvh.predict.writers import RerunWriter, Writer, default_writers
@@ -86,6 +85,8 @@ def crop_photos(model, photos: Sequence[Photo], *, bbox: tuple[int, int, int, in
     :class:`ImageError` that photo raised (a ``bbox`` outside it)."""
     if crop not in CROPS:
         raise ValueError(f"crop={crop!r}: expected one of {CROPS}")
+    from psvh.predict.locator import locate_photo  # here: python -m psvh.predict.locator imports this package
+
     out: list[Prepared | ImageError | None] = [None] * len(photos)
     boxes: dict[int, tuple[list[int], str]] = {}  # photo index → (object box, method)
     for n, photo in enumerate(photos):
