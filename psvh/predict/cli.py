@@ -122,19 +122,17 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     print(f"model: {ckpt}")
     locator = None
-    if args.crop == "auto" and args.locator != "none":
-        from psvh.predict.locator import load_locator, locator_path
+    if args.crop == "auto":
+        from psvh.predict.locator import load_locator, resolve_locator
 
-        found = Path(args.locator) if args.locator else locator_path(ckpt)
-        if found.is_file():
-            locator = load_locator(found, device)
-            print(f"object locator: {found}")
-        elif args.locator:
-            print(f"error: --locator {found} does not exist (train one: python -m psvh.predict.locator --ckpt "
-                  f"{ckpt})", file=sys.stderr)
+        try:
+            found = resolve_locator(args.locator, ckpt)
+        except FileNotFoundError as exc:
+            print(f"error: {exc}", file=sys.stderr)
             return 2
-        else:
-            print(f"no object locator at {found} (python -m psvh.predict.locator trains one): S-Net's window search")
+        if found is not None:
+            locator = load_locator(found, device)
+        print(f"automatic crop: {'object locator ' + str(found) if found else 'S-Net window search'}")
     started = time.perf_counter()
     result = predict_images(paths, model, out_dir, hull=hull, refine=stage != "coarse", bbox=args.bbox,
                             focal=args.focal, crop=args.crop, batch_size=args.batch_size, threshold=args.threshold,

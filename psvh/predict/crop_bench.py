@@ -260,14 +260,13 @@ def main(argv: list[str] | None = None) -> int:
         print(NO_MODEL if ckpt is None else f"error: --ckpt {ckpt} does not exist", file=sys.stderr)
         return 2
     device = ("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device
-    from psvh.predict.locator import locator_path
+    from psvh.predict.locator import resolve_locator
 
-    locator = None if args.locator == "none" else Path(args.locator) if args.locator else locator_path(ckpt)
-    if locator is not None and not locator.is_file():
-        if args.locator:
-            print(f"error: --locator {locator} does not exist", file=sys.stderr)
-            return 2
-        locator = None
+    try:
+        locator = resolve_locator(args.locator, ckpt)
+    except FileNotFoundError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     print(f"automatic crop: {'object locator ' + str(locator) if locator else 'S-Net window search'}")
     out = args.out or output_root() / "crop_bench" / time.strftime("%Y-%m-%d_%H-%M-%S")
     try:

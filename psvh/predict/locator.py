@@ -8,7 +8,7 @@ at a random scale and place on a training-pool background photo, seen through th
 whole photo padded to a white square, and a square around the object at about R2N2's scale. It answers one
 question per pixel of the 128² window: is this the object?
 
-``python -m psvh.predict.locator --ckpt MODEL.ckpt [--steps 600]`` trains it into ``<MODEL dir>/locator/``
+``python -m psvh.predict.locator --ckpt MODEL.ckpt [--steps 1200]`` trains it into ``<MODEL dir>/locator/``
 (``final.ckpt`` and ``locator.yaml``, the settings and the model it started from; resumable from
 ``last.ckpt``), where ``python -m psvh.predict --crop auto`` finds it (:func:`locator_path`).
 :func:`locate_photo` is the crop's search with it: one look at the padded photo, the largest connected
@@ -51,15 +51,6 @@ def build_locator(snet_config, state_dict: dict | None = None) -> nn.Module:
     return net
 
 
-def _model_snet_state(state_dict: dict) -> dict:
-    """The ``model.snet.*`` weights of a psvh stage checkpoint's state dict, without that prefix."""
-    prefix = "model.snet."
-    out = {k[len(prefix):]: v for k, v in state_dict.items() if k.startswith(prefix)}
-    if not out:
-        raise KeyError("no model.snet.* weights")
-    return out
-
-
 def train_locator(model_ckpt: str | Path, steps: int = STEPS, batch_size: int = BATCH_SIZE, lr: float = LR,
                   seed: int = 0, out: str | Path | None = None) -> Path:
     """Train the locator of the model at ``model_ckpt`` (module docstring) for ``steps`` steps of ``batch_size``
@@ -74,7 +65,7 @@ def train_locator(model_ckpt: str | Path, steps: int = STEPS, batch_size: int = 
     from psvh.data.backgrounds import load_backgrounds
     from psvh.data.scenes import LocatorScenes
     from psvh.io import atomic_write_text
-    from psvh.model import read_checkpoint
+    from psvh.model import load_model
     from psvh.precision import cpu_precision, cuda_precision
     from psvh.stages.locate import LocateModule
 
@@ -83,8 +74,7 @@ def train_locator(model_ckpt: str | Path, steps: int = STEPS, batch_size: int = 
     if final.is_file():
         log.info("locator: reusing %s", final)
         return final
-    stored = read_checkpoint(model_ckpt)
-    cfg = OmegaConf.create(stored["psvh"]["config"])
+    model, cfg, _ = load_model(model_ckpt)          # the model's own config: its data, its S-Net
     datamodule = instantiate(cfg.data)
     datamodule.setup("fit")
     views = datamodule.datasets["train"].index.rgba
@@ -95,7 +85,7 @@ def train_locator(model_ckpt: str | Path, steps: int = STEPS, batch_size: int = 
                 "backgrounds": len(backgrounds), "snet": OmegaConf.to_container(cfg.model.snet, resolve=True)}
     atomic_write_text(folder / "locator.yaml", OmegaConf.to_yaml(OmegaConf.create(settings)))
     L.seed_everything(seed, workers=True, verbose=False)
-    net = build_locator(cfg.model.snet, _model_snet_state(stored["state_dict"]))
+    net = build_locator(cfg.model.snet, model.snet.state_dict())
     module = LocateModule(net, lr=lr, total_steps=steps)
     loader = DataLoader(LocatorScenes(views, backgrounds, seed=seed), batch_size=batch_size, num_workers=0)
     cuda = torch.cuda.is_available()
@@ -112,6 +102,21 @@ def train_locator(model_ckpt: str | Path, steps: int = STEPS, batch_size: int = 
     trainer.save_checkpoint(final)
     log.info("locator: %d steps in %.1f s → %s", steps, time.perf_counter() - started, final)
     return final
+
+
+def resolve_locator(given: str | None, model_ckpt: str | Path) -> Path | None:
+    """The locator ``--crop auto`` uses: ``given`` (a path; ``none``: no locator, S-Net's window search), else
+    the one trained beside ``model_ckpt`` (:func:`locator_path`) when it exists, else None. Raises
+    FileNotFoundError, with the command that trains one, for a given path that does not exist."""
+    if given == "none":
+        return None
+    path = Path(given) if given else locator_path(model_ckpt)
+    if path.is_file():
+        return path
+    if given:
+        raise FileNotFoundError(f"--locator {path} does not exist (train one: python -m psvh.predict.locator "
+                                f"--ckpt {model_ckpt})")
+    return None
 
 
 def load_locator(path: str | Path, device: str | torch.device = "cpu") -> nn.Module:

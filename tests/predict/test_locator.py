@@ -83,3 +83,19 @@ def test_train_save_reuse_and_load(tmp_path, tiny_overrides, compose_psvh):
     # initialisation would differ everywhere
     trained = dict(net.named_parameters())
     assert all((p - trained[n]).abs().max() < 0.01 for n, p in model.snet.named_parameters())
+
+
+def test_resolve_locator_given_beside_the_model_or_none(tmp_path):
+    from psvh.predict.locator import resolve_locator
+
+    ckpt = tmp_path / "finetune-x" / "final.ckpt"
+    assert resolve_locator(None, ckpt) is None                          # none trained: S-Net's search
+    beside = locator_path(ckpt)
+    beside.parent.mkdir(parents=True)
+    beside.touch()
+    assert resolve_locator(None, ckpt) == beside and resolve_locator("none", ckpt) is None
+    other = tmp_path / "other.ckpt"
+    with pytest.raises(FileNotFoundError, match="python -m psvh.predict.locator"):
+        resolve_locator(str(other), ckpt)
+    other.touch()
+    assert resolve_locator(str(other), ckpt) == other
