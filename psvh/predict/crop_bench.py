@@ -51,7 +51,8 @@ from psvh.io import atomic_write_text
 from psvh.precision import cpu_name
 from psvh.predict.autocrop import box_iou, margin_squares
 from psvh.predict.images import Prepared
-from psvh.predict.paste import cover, paste_centred, paste_view
+from psvh.data.scenes import cover
+from psvh.predict.paste import paste_centred, paste_view
 from psvh.predict.writers import Writer
 
 THRESHOLD = 0.4

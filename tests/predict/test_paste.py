@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from psvh.predict.paste import cover, paste_centred, paste_view
+from psvh.data.scenes import cover
+from psvh.predict.paste import paste_centred, paste_view
 
 
 def test_paste_view_is_small_off_centre_and_where_it_says():
