@@ -29,16 +29,18 @@ One sample at threshold ``t``:
    GT and vice versa; both empty scores 1, mirroring IoU's both-empty rule.
 
 Computed on the CPU in float64, the samples of a batch in as many worker processes as torch has intra-op threads
-(:func:`_workers`). Only "is
-some point within ``distance``?" is asked, never the nearest one: the GT points are hashed into cells of side
-≥ ``distance`` and every (prediction, GT) pair in neighbouring cells is tested once, which answers P and R together (the values are those of ``scipy.spatial.cKDTree`` queries both
-ways, bit for bit: ``tests/evaluation/test_fscore.py``). Per sample, the GT surface and its cells are built
-once per process (and reused across the views of a model, which share the grid, and across V and V⁺: a small cache keyed by
-the grid), a prediction's surface once per threshold that changes the occupancy, and marching cubes runs on the
-occupied box only. Cost, CPU time per grid at the 4 thresholds with 8,192 points (smooth 32³ predictions, a
-2-core AMD EPYC shared with two trainings; ``python -m psvh.evaluation.fscore_bench``): 23–31 ms over several
-runs, where the first implementation (whole-grid marching cubes, two KD-tree queries per threshold) took
-59–68 ms in the same runs. ``compute()`` of :class:`VoxelFScore` has the 0-d caveat of :mod:`psvh.evaluation.metrics`:
+(:func:`_workers`). Only "is some point within ``distance``?" is asked, never the nearest one: the GT points are
+hashed into cells of side ≥ ``distance`` and every (prediction, GT) pair in neighbouring cells is tested once,
+which answers P and R together (the values are those of ``scipy.spatial.cKDTree`` queries both ways, bit for bit:
+``tests/evaluation/test_fscore.py``). The sampler's and the matcher's per-point loops are compiled by numba
+(:mod:`psvh.evaluation.fscore_kernels`, the same float64 operations as the numpy they replaced, so the same
+bits). Per sample, the GT surface and its cells are built once per process (and reused across the views of a
+model, which share the grid, and across V and V⁺: a small cache keyed by the grid), a prediction's surface once
+per threshold that changes the occupancy, and marching cubes runs on the occupied box only. Cost, CPU time per
+grid at the 4 thresholds with 8,192 points (the bench's smooth 32³ predictions, one process, a 2-core AMD EPYC
+beside a training): 12.1–12.5 ms, against 22–24 ms with the numpy sampler and matcher in the same minutes;
+marching cubes (scikit-image) is now most of it. The first implementation (whole-grid marching cubes, two
+KD-tree queries per threshold) took 59–68 ms. ``compute()`` of :class:`VoxelFScore` has the 0-d caveat of :mod:`psvh.evaluation.metrics`:
 torchmetrics squeezes 1-element results, so read ``per_category`` as ``.reshape(C, T)``.
 """
 
@@ -100,18 +102,20 @@ def _triangles(occupancy: np.ndarray) -> np.ndarray:
     return (verts.astype(np.float64) + lo[:, 0])[faces]
 
 
+def _kernels():
+    """:mod:`psvh.evaluation.fscore_kernels`, imported at the first score (numba is needed only to score)."""
+    try:
+        from psvh.evaluation import fscore_kernels
+    except ImportError as error:
+        raise ImportError("F-score@1 % needs numba (one of psvh's dependencies: pip install numba), "
+                          "or run with fscore=false") from error
+    return fscore_kernels
+
+
 def _sample_surface(occupancy: np.ndarray, num_points: int, seed: int, triangle_order: bool) -> np.ndarray:
     """:func:`surface_points` of a non-empty grid; ``triangle_order``: the same points in triangle order."""
-    D = occupancy.shape[0]
-    tri = _triangles(occupancy)
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=-1)
-    cumulative = np.cumsum(area)
     draws = _draws(num_points, seed)
-    pick = np.minimum(np.searchsorted(cumulative, draws.u0 * cumulative[-1], side="right"), len(area) - 1)
-    r1, r2 = draws.r1, draws.r2
-    a, b, c = tri[pick, 0], tri[pick, 1], tri[pick, 2]
-    points = (1 - r1)[:, None] * a + (r1 * (1 - r2))[:, None] * b + (r1 * r2)[:, None] * c
-    points = (points - 0.5) / D - 0.5                                      # padded index j → (j − 1 + ½)/D − ½
+    points = _kernels().sample_triangles(_triangles(occupancy), draws.u0, draws.r1, draws.r2, occupancy.shape[0])
     if triangle_order:
         return points
     out = np.empty_like(points)
@@ -187,29 +191,10 @@ def _cached_reference(packed: bytes, D: int, num_points: int, seed: int, distanc
 
 def _matches(reference: _Reference, queries: np.ndarray, distance: float) -> tuple[int, int]:
     """(queries within ``distance`` (≤) of some reference point, reference points within ``distance`` of some
-    query): what nearest-neighbour queries both ways count, from one pass over the candidate pairs.
-
-    A query in cell c reaches cells c − 1 .. c + 1 along each axis (cell ≥ distance, with a margin far above
-    rounding): 3 × 3 runs of three consecutive keys. Distances as ``cKDTree`` and the brute-force reference
-    compute them: ``sqrt(dx² + dy² + dz²)`` in float64, summed in that order."""
-    n = reference.n
-    low = np.floor((queries - reference.origin) / reference.cell).astype(np.int64) - 1
-    inside = np.flatnonzero(((low >= 0) & (low <= n - 3)).all(1))          # the others reach no reference point
-    low = low[inside]
-    k0 = (low[:, 0] * n + low[:, 1]) * n + low[:, 2]
-    keys = np.concatenate([k0 + (a * n + b) * n for a in range(3) for b in range(3)])
-    start = reference.bounds[keys].astype(np.int64)
-    count = reference.bounds[keys + 3] - start
-    query = np.repeat(np.tile(inside, 9), count)                            # candidate pairs (query, ref)
-    ref = np.repeat(start - np.cumsum(count) + count, count) + np.arange(query.size)
-    qx, qy, qz = np.ascontiguousarray(queries.T)
-    rx, ry, rz = reference.xyz
-    dx, dy, dz = qx[query] - rx[ref], qy[query] - ry[ref], qz[query] - rz[ref]
-    near = np.sqrt(dx * dx + dy * dy + dz * dz) <= distance
-    hit_query, hit_ref = np.zeros(len(queries), bool), np.zeros(reference.xyz.shape[1], bool)
-    hit_query[query[near]] = True
-    hit_ref[ref[near]] = True
-    return int(hit_query.sum()), int(hit_ref.sum())
+    query): what nearest-neighbour queries both ways count, from one pass over the candidate pairs
+    (:func:`psvh.evaluation.fscore_kernels.count_matches`)."""
+    return _kernels().count_matches(reference.bounds, reference.xyz, reference.origin, reference.cell, reference.n,
+                                    np.ascontiguousarray(queries, np.float64), float(distance))
 
 
 def _fscore(pred: np.ndarray, reference: _Reference | None, num_gt: int, distance: float) -> float:

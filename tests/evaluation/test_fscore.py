@@ -297,3 +297,14 @@ def test_worker_processes_change_no_score():
     for p, g in ((probs, gt), mixed, many):
         alone = torch.cat([scored(p[i:i + 1], g[i:i + 1], 1) for i in range(len(p))])
         assert torch.equal(scored(p, g, 1), alone) and torch.equal(scored(p, g, 3), alone)
+
+
+def test_numba_is_imported_only_to_score():
+    """The evaluation modules import without numba (the GPU machine has none); the kernels load at the first score."""
+    import subprocess
+    import sys
+    code = ("import sys; import psvh.evaluation.evaluator, psvh.evaluation.baselines; "
+            "assert 'numba' not in sys.modules, 'numba imported before any score'; "
+            "from psvh.evaluation.fscore import surface_points; import numpy as np; "
+            "surface_points(np.ones((2, 2, 2), bool), 10); assert 'numba' in sys.modules")
+    subprocess.run([sys.executable, "-c", code], check=True)
