@@ -28,6 +28,21 @@ RENDERING_DIR, VOXEL_DIR = "ShapeNetRendering", "ShapeNetVox32"
 ALPHA_THRESHOLD = 127  # silhouette = alpha > 127
 IMAGE_SIZE = 137
 
+R2N2_OBJECT_SIDE = 88
+"""Median longer side, in pixels, of an R2N2 object's silhouette (``alpha > 127``) bounding box in its view.
+
+Measured with :func:`psvh.predict.autocrop.object_sides` on the renderings: the 168 views of the 7 ShapeNet
+models in ``../shared/data/r2n2_real`` (one per category, 24 views each): median 88 px (10th / 90th percentile
+64 / 114); the 480 views of a generated tree (``psvh.data.generate``, 5 models of each of the 4 categories, seed 0):
+median 88 px (66 / 111). Training crops the 137² rendering to its centred 128² without rescaling, so the object
+spans 88 px of the 128² network input; ``tests/predict/test_autocrop.py`` re-measures it where the real
+renderings are present."""
+
+R2N2_FILL = R2N2_OBJECT_SIDE / 128
+"""Fraction (0.6875) of the 128² input's side that the object's longer side spans in training: the square crop
+around an object box of longer side L has side ``ceil(L / R2N2_FILL)`` ≈ 1.45·L
+(:func:`psvh.predict.autocrop.margin_squares`)."""
+
 
 class R2N2Error(ValueError):
     """A file of an R2N2 tree that cannot be used; the message names the file and what is wrong."""

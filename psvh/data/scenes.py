@@ -21,7 +21,7 @@ from PIL import Image
 from torch.utils.data import IterableDataset, get_worker_info
 
 from psvh.data.backgrounds import procedural_background
-from psvh.data.r2n2 import ALPHA_THRESHOLD
+from psvh.data.r2n2 import ALPHA_THRESHOLD, R2N2_FILL
 
 FRAME_SIDES = (224, 512)     # a training photo's longer side, px (uniform)
 ASPECTS = (0.6, 1.0)         # its shorter ÷ longer side (uniform; landscape or portrait with equal odds)
@@ -93,12 +93,11 @@ def locator_sample(rgba: np.ndarray, backgrounds: list[np.ndarray], rng: np.rand
     (gradients, noise, textures, clutter: the training pool of a dozen photos is too few to learn "the object is
     not the background" from) — with ``rgba``'s object at a random scale (:data:`OBJECT_FILLS`, its longer side ÷ the frame's shorter
     side) and place, wholly inside. The window is, with odds :data:`SECOND_LOOK`, a square around the object
-    whose side makes the object span :data:`~psvh.predict.autocrop.R2N2_FILL` of it, jittered in side and
+    whose side makes the object span :data:`~psvh.data.r2n2.R2N2_FILL` of it, jittered in side and
     centre by :data:`SECOND_LOOK_JITTER` (the object kept inside), else the whole frame padded to a white
     square. Rendered at the window's resolution directly (the photo's part under the window bicubic, the object
     Lanczos, white outside the frame), not through a full-size photo: the same picture as ``square_crop`` of
     that photo up to resampling, at a fraction of the cost."""
-    from psvh.predict.autocrop import R2N2_FILL
 
     box = object_box(rgba[..., 3])
     if box is None:

@@ -40,8 +40,8 @@ per threshold that changes the occupancy, and marching cubes runs on the occupie
 grid at the 4 thresholds with 8,192 points (the bench's smooth 32³ predictions, one process, a 2-core AMD EPYC
 beside a training): 12.1–12.5 ms, against 22–24 ms with the numpy sampler and matcher in the same minutes;
 marching cubes (scikit-image) is now most of it. The first implementation (whole-grid marching cubes, two
-KD-tree queries per threshold) took 59–68 ms. ``compute()`` of :class:`VoxelFScore` has the 0-d caveat of :mod:`psvh.evaluation.metrics`:
-torchmetrics squeezes 1-element results, so read ``per_category`` as ``.reshape(C, T)``.
+KD-tree queries per threshold) took 59–68 ms. ``compute()`` of :class:`VoxelFScore` has the 0-d caveat of
+:mod:`psvh.evaluation.metrics`: torchmetrics squeezes 1-element results, so read ``per_category`` as ``.reshape(C, T)``.
 """
 
 from __future__ import annotations

@@ -30,7 +30,7 @@ Which square (``crop_method`` in ``NAME_pose.json``; :mod:`psvh.predict.autocrop
   picked a part of the image for most of them.
 * ``--crop auto`` finds the object and crops the square it fills as an R2N2 object fills its
   view (its longer side spans 88/128 of the square: the median over real and generated R2N2 renderings,
-  :data:`psvh.predict.autocrop.R2N2_FILL`), then runs the network on that square:
+  :data:`psvh.data.r2n2.R2N2_FILL`), then runs the network on that square:
   ``alpha`` where the image has a meaningful alpha channel (the box of alpha > 127, the training silhouettes'
   rule); else ``silhouette``: S-Net on square windows of several sizes (the whole image padded to a square,
   and squares of 1, 0.7, 0.5, 0.35 × the shorter side on a grid of stride ≤ a third of their side, each resized

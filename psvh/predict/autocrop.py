@@ -15,8 +15,8 @@ How :func:`psvh.predict.reconstruct.crop_photos` uses them (``--crop auto``, the
    training view, the thresholded silhouette's largest connected component (:func:`silhouette_boxes`), mapped
    back to original pixels (:func:`input_to_original`), is the object box, looked at once more in its square;
 3. the crop is the square around that box that the object fills as an R2N2 object fills its view
-   (:func:`margin_squares`, :data:`R2N2_FILL`), and the network runs again on it. Where no window's silhouette
-   has an object, the largest centred square (``centre``), with a logged warning.
+   (:func:`margin_squares`, :data:`psvh.data.r2n2.R2N2_FILL`), and the network runs again on it. Where no
+   window's silhouette has an object, the largest centred square (``centre``), with a logged warning.
 """
 
 from __future__ import annotations
@@ -24,21 +24,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from psvh.data.r2n2 import ALPHA_THRESHOLD
-
-R2N2_OBJECT_SIDE = 88
-"""Median longer side, in pixels, of an R2N2 object's silhouette (``alpha > 127``) bounding box in its view.
-
-Measured with :func:`object_sides` on the renderings: the 168 views of the 7 ShapeNet models in
-``../shared/data/r2n2_real`` (one per category, 24 views each): median 88 px (10th / 90th percentile 64 / 114);
-the 480 views of a generated tree (``psvh.data.generate``, 5 models of each of the 4 categories, seed 0):
-median 88 px (66 / 111). Training crops the 137² rendering to its centred 128² without rescaling, so the object
-spans 88 px of the 128² network input; ``tests/predict/test_autocrop.py`` re-measures it where the real
-renderings are present."""
-
-R2N2_FILL = R2N2_OBJECT_SIDE / 128
-"""Fraction (0.6875) of the 128² input's side that the object's longer side spans in training: the square crop
-around an object box of longer side L has side ``ceil(L / R2N2_FILL)`` ≈ 1.45·L (:func:`margin_squares`)."""
+from psvh.data.r2n2 import ALPHA_THRESHOLD, R2N2_FILL
 
 SILHOUETTE_THRESHOLD = 0.5  # S-Net probability above which a pixel is object, for the box
 BRIDGE_PX = 2               # gaps up to 2·BRIDGE_PX input pixels wide do not split a silhouette in two
@@ -64,7 +50,7 @@ def mask_boxes(masks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def object_sides(masks: np.ndarray) -> np.ndarray:
     """(N,) int64 longer side in pixels of each mask's bounding box (0 where empty); masks (N, H, W) bool.
-    The measurement behind :data:`R2N2_OBJECT_SIDE`."""
+    The measurement behind :data:`psvh.data.r2n2.R2N2_OBJECT_SIDE`."""
     boxes, found = mask_boxes(masks)
     return np.where(found, np.maximum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]), 0)
 

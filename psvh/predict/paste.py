@@ -11,7 +11,7 @@ import numpy as np
 from PIL import Image
 
 from psvh.data.r2n2 import ALPHA_THRESHOLD
-from psvh.data.scenes import cover, paste_sprite
+from psvh.data.scenes import paste_sprite
 from psvh.predict.autocrop import mask_boxes
 from psvh.predict.images import square_crop
 

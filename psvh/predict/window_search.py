@@ -1,7 +1,7 @@
 """Finding a small, off-centre object: square windows at several sizes, scored by how much each looks like a
 training view.
 
-S-Net was trained on views that its object fills to :data:`~psvh.predict.autocrop.R2N2_FILL` (88/128 of the
+S-Net was trained on views that its object fills to :data:`~psvh.data.r2n2.R2N2_FILL` (88/128 of the
 side); an object that covers a tenth of a photo, shrunk with the whole photo to 128², is far smaller than
 anything it saw, and its silhouette there is unreliable. So the search looks through windows instead
 (:func:`search_windows`): the whole image padded to a square, and squares of side ``min(W, H) × s`` for each
@@ -30,7 +30,8 @@ import numpy as np
 import torch
 from PIL import Image
 
-from psvh.predict.autocrop import (R2N2_FILL, SILHOUETTE_THRESHOLD, padded_square, input_to_original,
+from psvh.data.r2n2 import R2N2_FILL
+from psvh.predict.autocrop import (SILHOUETTE_THRESHOLD, padded_square, input_to_original,
                                    margin_squares, silhouette_boxes)
 from psvh.predict.images import square_crop
 

@@ -8,7 +8,7 @@ import pytest
 
 from psvh.data import scenes
 from psvh.data.scenes import LocatorScenes, locator_sample, object_box, paste_sprite
-from psvh.predict.autocrop import R2N2_FILL
+from psvh.data.r2n2 import R2N2_FILL
 
 RED = (250, 20, 20)
 

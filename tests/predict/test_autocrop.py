@@ -15,9 +15,9 @@ import torch
 from PIL import Image
 from torch import nn
 
-from psvh.data.r2n2 import ALPHA_THRESHOLD
-from psvh.predict.autocrop import (R2N2_FILL, R2N2_OBJECT_SIDE, alpha_box, box_iou, padded_square,
-                                   input_to_original, largest_component_mask, margin_squares, mask_boxes, object_sides)
+from psvh.data.r2n2 import ALPHA_THRESHOLD, R2N2_FILL, R2N2_OBJECT_SIDE
+from psvh.predict.autocrop import (alpha_box, box_iou, input_to_original, largest_component_mask, margin_squares,
+                                   mask_boxes, object_sides, padded_square)
 from psvh.predict.images import read_photo
 from psvh.predict.reconstruct import crop_photos, predict_images
 from psvh.predict.window_search import search_object_box

@@ -9,7 +9,8 @@ import pytest
 from PIL import Image
 
 from psvh.predict import window_search
-from psvh.predict.autocrop import R2N2_FILL, margin_squares
+from psvh.data.r2n2 import R2N2_FILL
+from psvh.predict.autocrop import margin_squares
 from psvh.predict.images import Photo, prepare
 from psvh.predict.window_search import (FILL_SIGMA, grid_positions, search_object_box, search_windows,
                                         window_images, window_scores)
