@@ -90,16 +90,37 @@ def _draws(num_points: int, seed: int) -> _Draws:
     return draws
 
 
+@functools.lru_cache(maxsize=1)
+def _case_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """scikit-image's marching cubes (Lewiner) of each of the 256 binary 2×2×2 cubes at level 0.5: ``(table
+    (T, 3, 3) float64 triangles in the cube's coordinates, count (256,), start (256,))``; corner b of a case is
+    ``(b >> 2 & 1, b >> 1 & 1, b & 1)``. On a binary grid a cube's triangles depend on its own 8 corners only
+    (the ambiguity tests read the cube's values), so meshing a grid is emitting its cubes' cases in scikit-image's
+    order (:func:`psvh.evaluation.fscore_kernels.case_triangles`): the same triangles, in the same order, with the
+    same vertex order, as ``marching_cubes`` of the grid (``tests/evaluation/test_fscore.py``)."""
+    triangles, count = [], np.zeros(256, np.int64)
+    for case in range(1, 255):
+        cube = np.array([case >> b & 1 for b in range(8)], np.float32).reshape(2, 2, 2)
+        verts, faces, _, _ = marching_cubes(cube, level=0.5)
+        triangles.append(verts.astype(np.float64)[faces])
+        count[case] = len(faces)
+    start = np.concatenate([[0], np.cumsum(count)[:-1]])
+    return np.ascontiguousarray(np.concatenate(triangles)), count, start
+
+
 def _triangles(occupancy: np.ndarray) -> np.ndarray:
-    """(F, 3, 3) float64 marching-cubes triangles of a non-empty binary grid, in the one-voxel-padded grid's index
-    coordinates. Meshed on the occupied bounding box (padded by one empty voxel) and shifted back: the cubes
-    outside it are empty and emit nothing, so the triangles (values and order) are those of the whole padded
-    grid, at a fraction of its cost (vertex coordinates are half-integers, exact in float32 and after the shift)."""
+    """(F, 3, 3) float64 marching-cubes triangles (scikit-image's, at level 0.5: :func:`_case_tables`) of a
+    non-empty binary grid, in the one-voxel-padded grid's index coordinates. Meshed on the occupied bounding box
+    (padded by one empty voxel) and shifted back: the cubes outside it are empty and emit nothing, so the
+    triangles (values and order) are those of the whole padded grid, at a fraction of its cost (vertex
+    coordinates are half-integers, exact in float64 and after the shift)."""
     lo = np.array([np.flatnonzero(occupancy.any(axis=tuple(a for a in range(3) if a != k)))[[0, -1]]
                    for k in range(3)])                                      # (3, 2) first/last occupied index
     box = occupancy[lo[0, 0]:lo[0, 1] + 1, lo[1, 0]:lo[1, 1] + 1, lo[2, 0]:lo[2, 1] + 1]
-    verts, faces, _, _ = marching_cubes(np.pad(box.astype(np.float32), 1), level=0.5)
-    return (verts.astype(np.float64) + lo[:, 0])[faces]
+    table, count, start = _case_tables()
+    triangles = _kernels().case_triangles(np.pad(box.astype(np.uint8), 1), table, count, start)
+    triangles += lo[:, 0]
+    return triangles
 
 
 def _kernels():

@@ -88,3 +88,38 @@ def count_matches(bounds: np.ndarray, xyz: np.ndarray, origin: np.ndarray, cell:
                         hit_query[i] = True
                         hit_ref[r] = True
     return int(hit_query.sum()), int(hit_ref.sum())
+
+
+@njit(cache=True)
+def case_triangles(padded: np.ndarray, table: np.ndarray, count: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """Marching-cubes triangles of a binary grid at level 0.5 from per-cube case tables: (F, 3, 3) float64.
+
+    padded: (X, Y, Z) uint8 {0, 1}, the grid with an empty border; cube (i, j, k) spans voxel centres i..i + 1,
+    j..j + 1, k..k + 1, its case is ``Σ_b padded[(i, j, k) + corner_b] << b`` with corner b = ``(b >> 2 & 1,
+    b >> 1 & 1, b & 1)``; table[start[c] : start[c] + count[c]] are case c's triangles in the cube's own
+    coordinates (:func:`psvh.evaluation.fscore._case_tables`). Cubes are visited with i outermost and k
+    innermost, each cube's triangles in table order: scikit-image's order."""
+    X, Y, Z = padded.shape
+    total = 0
+    for i in range(X - 1):
+        for j in range(Y - 1):
+            for k in range(Z - 1):
+                case = 0
+                for b in range(8):
+                    case |= np.int64(padded[i + (b >> 2 & 1), j + (b >> 1 & 1), k + (b & 1)]) << b
+                total += count[case]
+    out = np.empty((total, 3, 3))
+    f = 0
+    for i in range(X - 1):
+        for j in range(Y - 1):
+            for k in range(Z - 1):
+                case = 0
+                for b in range(8):
+                    case |= np.int64(padded[i + (b >> 2 & 1), j + (b >> 1 & 1), k + (b & 1)]) << b
+                for t in range(start[case], start[case] + count[case]):
+                    for v in range(3):
+                        out[f, v, 0] = table[t, v, 0] + i
+                        out[f, v, 1] = table[t, v, 1] + j
+                        out[f, v, 2] = table[t, v, 2] + k
+                    f += 1
+    return out

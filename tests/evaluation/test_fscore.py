@@ -308,3 +308,18 @@ def test_numba_is_imported_only_to_score():
             "from psvh.evaluation.fscore import surface_points; import numpy as np; "
             "surface_points(np.ones((2, 2, 2), bool), 10); assert 'numba' in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_case_table_meshing_equals_marching_cubes_of_the_grid():
+    """Emitting each cube's case from the 256-case table gives scikit-image's triangles of the whole padded grid:
+    same values, same order, same vertex order (random grids of every density exercise the ambiguous cases)."""
+    from psvh.evaluation.fscore import _triangles
+
+    rng = np.random.default_rng(7)
+    cases = [rng.random((s, s + 1, s + 2)) > rng.uniform(0.05, 0.95) for s in (2, 4, 7, 12) for _ in range(6)]
+    cases += [np.ones((5, 5, 5), bool)]
+    for occupancy in cases:
+        if not occupancy.any():
+            continue
+        verts, faces, _, _ = marching_cubes(np.pad(occupancy.astype(np.float32), 1), level=0.5)
+        np.testing.assert_array_equal(_triangles(occupancy), verts.astype(np.float64)[faces])
