@@ -91,6 +91,15 @@ def count_matches(bounds: np.ndarray, xyz: np.ndarray, origin: np.ndarray, cell:
 
 
 @njit(cache=True)
+def _cube_case(padded: np.ndarray, i: int, j: int, k: int) -> int:
+    """Case (0–255) of cube (i, j, k): bit b set where corner ``(i, j, k) + (b >> 2 & 1, b >> 1 & 1, b & 1)`` is 1."""
+    case = 0
+    for b in range(8):
+        case |= np.int64(padded[i + (b >> 2 & 1), j + (b >> 1 & 1), k + (b & 1)]) << b
+    return case
+
+
+@njit(cache=True)
 def case_triangles(padded: np.ndarray, table: np.ndarray, count: np.ndarray, start: np.ndarray) -> np.ndarray:
     """Marching-cubes triangles of a binary grid at level 0.5 from per-cube case tables: (F, 3, 3) float64.
 
@@ -104,18 +113,13 @@ def case_triangles(padded: np.ndarray, table: np.ndarray, count: np.ndarray, sta
     for i in range(X - 1):
         for j in range(Y - 1):
             for k in range(Z - 1):
-                case = 0
-                for b in range(8):
-                    case |= np.int64(padded[i + (b >> 2 & 1), j + (b >> 1 & 1), k + (b & 1)]) << b
-                total += count[case]
+                total += count[_cube_case(padded, i, j, k)]
     out = np.empty((total, 3, 3))
     f = 0
     for i in range(X - 1):
         for j in range(Y - 1):
             for k in range(Z - 1):
-                case = 0
-                for b in range(8):
-                    case |= np.int64(padded[i + (b >> 2 & 1), j + (b >> 1 & 1), k + (b & 1)]) << b
+                case = _cube_case(padded, i, j, k)
                 for t in range(start[case], start[case] + count[case]):
                     for v in range(3):
                         out[f, v, 0] = table[t, v, 0] + i
