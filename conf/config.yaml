@@ -24,7 +24,7 @@ test_data: {}
 choose_thresholds_on_val: true
 # F-score@1 % beside every IoU of the evaluations (psvh/evaluation/fscore.py: 8192 points on the marching-cubes
 # surfaces, distance 1 % of the grid's side; each threshold also chosen on val): metrics.json's fscore_* blocks,
-# baselines included. CPU-bound: about 12 ms per scored grid on a 2-core AMD EPYC
+# baselines included. CPU-bound: about 6 ms per scored grid on a 2-core AMD EPYC
 # (python -m psvh.evaluation.fscore_bench); false leaves the blocks out. Never in training or validation, never
 # in stage keys.
 fscore: true

@@ -43,7 +43,7 @@ class Evaluator(nn.Module):
         thresholds: voxel IoU (and F-score) thresholds reported (0.4 is the paper's, :data:`R2N2_VOXEL_THRESHOLD`).
         fscore: also measure F-score@1 % (:mod:`psvh.evaluation.fscore`) at those thresholds, of the model's
             output (V⁺ when refined, else V), where :meth:`update` is asked to (the test epoch; validation skips
-            it: it runs on the CPU, ≈ 25 ms per grid at 4 thresholds).
+            it: it runs on the CPU, ≈ 6 ms per grid at 4 thresholds).
 
     The metric objects are built once: ``reset()`` keeps them on their device (rebuilding them would put them
     back on the CPU). Value checks are off: every check is a device sync, and the inputs are sigmoids and

@@ -32,16 +32,19 @@ Computed on the CPU in float64, the samples of a batch in as many worker process
 (:func:`_workers`). Only "is some point within ``distance``?" is asked, never the nearest one: the GT points are
 hashed into cells of side ≥ ``distance`` and every (prediction, GT) pair in neighbouring cells is tested once,
 which answers P and R together (the values are those of ``scipy.spatial.cKDTree`` queries both ways, bit for bit:
-``tests/evaluation/test_fscore.py``). The sampler's and the matcher's per-point loops are compiled by numba
-(:mod:`psvh.evaluation.fscore_kernels`, the same float64 operations as the numpy they replaced, so the same
-bits). Per sample, the GT surface and its cells are built once per process (and reused across the views of a
-model, which share the grid, and across V and V⁺: a small cache keyed by the grid), a prediction's surface once
-per threshold that changes the occupancy, and marching cubes runs on the occupied box only. Cost, CPU time per
-grid at the 4 thresholds with 8,192 points (the bench's smooth 32³ predictions, one process, a 2-core AMD EPYC
-beside a training): 12.1–12.5 ms, against 22–24 ms with the numpy sampler and matcher in the same minutes;
-marching cubes (scikit-image) is now most of it. The first implementation (whole-grid marching cubes, two
-KD-tree queries per threshold) took 59–68 ms. ``compute()`` of :class:`VoxelFScore` has the 0-d caveat of
-:mod:`psvh.evaluation.metrics`: torchmetrics squeezes 1-element results, so read ``per_category`` as ``.reshape(C, T)``.
+``tests/evaluation/test_fscore.py``). Marching cubes of the binary grid is emitted cube by cube from
+scikit-image's own triangles of the 256 cube cases (:func:`_case_tables`), and the sampler's and the matcher's
+per-point loops are compiled by numba (:mod:`psvh.evaluation.fscore_kernels`, the same float64 operations as the
+numpy they replaced), so every score is bit for bit what ``marching_cubes`` and numpy gave. Per sample, the GT
+surface and its cells are built once per process (and reused across the views of a model, which share the grid,
+and across V and V⁺: a small cache keyed by the grid), a prediction's surface once per threshold that changes the
+occupancy, and meshing runs on the occupied box only. Cost, CPU time per grid at the 4 thresholds with 8,192
+points (the bench's smooth 32³ predictions, one process, a quiet 2-core AMD EPYC; ``python -m
+psvh.evaluation.fscore_bench``): 6.2 ms, against 20.7 ms with ``marching_cubes`` and the numpy sampler and
+matcher in the same minutes; the first implementation (whole-grid marching cubes, two KD-tree queries per
+threshold) took 2.2–2.5× the latter (59–68 against 23–31 ms, in a sitting beside two trainings).
+``compute()`` of :class:`VoxelFScore` has the 0-d caveat of :mod:`psvh.evaluation.metrics`: torchmetrics
+squeezes 1-element results, so read ``per_category`` as ``.reshape(C, T)``.
 """
 
 from __future__ import annotations
