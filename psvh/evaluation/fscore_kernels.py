@@ -40,7 +40,6 @@ def sample_triangles(tri: np.ndarray, u0: np.ndarray, r1: np.ndarray, r2: np.nda
         cx, cy, cz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
         total += 0.5 * np.sqrt(cx * cx + cy * cy + cz * cz)
         cumulative[f] = total
-    total = cumulative[F - 1]
     N = u0.shape[0]
     points = np.empty((N, 3))
     for i in range(N):
@@ -109,17 +108,19 @@ def case_triangles(padded: np.ndarray, table: np.ndarray, count: np.ndarray, sta
     coordinates (:func:`psvh.evaluation.fscore._case_tables`). Cubes are visited with i outermost and k
     innermost, each cube's triangles in table order: scikit-image's order."""
     X, Y, Z = padded.shape
+    cases = np.empty((X - 1, Y - 1, Z - 1), np.int64)   # first pass: cases and the triangle count
     total = 0
     for i in range(X - 1):
         for j in range(Y - 1):
             for k in range(Z - 1):
-                total += count[_cube_case(padded, i, j, k)]
+                cases[i, j, k] = _cube_case(padded, i, j, k)
+                total += count[cases[i, j, k]]
     out = np.empty((total, 3, 3))
     f = 0
     for i in range(X - 1):
         for j in range(Y - 1):
             for k in range(Z - 1):
-                case = _cube_case(padded, i, j, k)
+                case = cases[i, j, k]
                 for t in range(start[case], start[case] + count[case]):
                     for v in range(3):
                         out[f, v, 0] = table[t, v, 0] + i
