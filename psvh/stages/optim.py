@@ -42,7 +42,11 @@ def adam_per_net(nets: Mapping[str, nn.Module], lr: Mapping[str, float], milesto
                  gamma: float = 0.1, weight_decay: float = 0.0, schedule: str = "step", total_steps: int | None = None):
     """Adam over ``nets`` (name → module), lr[name] per group, and a step-wise LambdaLR: ``schedule="step"``
     multiplies lr[name] by ``gamma`` at each of milestones[name]; ``"cosine"`` decays every group from its lr
-    to ``gamma`` × lr over ``total_steps`` (:class:`CosineFactor`; milestones are not read)."""
+    to ``gamma`` × lr over ``total_steps`` (:class:`CosineFactor`; milestones are not read).
+
+    The Adam is torch's fused one where every parameter allows it (floating point, on a CPU or CUDA device):
+    the same update as the per-tensor loops, in one kernel, 3.5× faster on the cpu preset's 5.8 M stage-1
+    parameters (README, Speed)."""
     if schedule not in SCHEDULES:
         raise ValueError(f"schedule must be one of {SCHEDULES}, got {schedule!r}")
     missing = [n for n in nets if n not in lr]
@@ -50,7 +54,9 @@ def adam_per_net(nets: Mapping[str, nn.Module], lr: Mapping[str, float], milesto
         raise ValueError(f"no learning rate for {missing}; set training.<stage>.module.lr.<net>")
     groups = [{"params": [p for p in net.parameters() if p.requires_grad], "lr": float(lr[name]), "name": name}
               for name, net in nets.items()]
-    optimizer = torch.optim.Adam([g for g in groups if g["params"]], weight_decay=weight_decay)
+    params = [p for g in groups for p in g["params"]]
+    fused = all(p.is_floating_point() and p.device.type in ("cpu", "cuda") for p in params)
+    optimizer = torch.optim.Adam([g for g in groups if g["params"]], weight_decay=weight_decay, fused=fused)
     if schedule == "cosine":
         if total_steps is None:
             raise ValueError("schedule='cosine' needs total_steps (the stage's max_steps)")
