@@ -1,5 +1,5 @@
-# Laptop-size sub-networks: the same classes and I/O as `paper`, ≈ 3 % of its forward FLOPs
-# (≈ 1.25 GFLOPs per image for V+S+P+R; python -m psvh.nets.summary), for training the whole pipeline in
+# Laptop-size sub-networks: the same classes and I/O as `paper`, ≈ 1.9 % of its forward FLOPs
+# (≈ 0.88 GFLOPs per image for V+S+P+R; python -m psvh.nets.summary), for training the whole pipeline in
 # minutes on a 2-core CPU. Cheaper where it costs little accuracy: a stride-2 5x5 stem (no conv at 128²),
 # no block at 64², one 3x3 conv per residual block. The 3D nets are `subvoxel`: no multi-channel 32³
 # maps, whose memory traffic (not arithmetic) took about half of the old forward; V predicts 64 logits per

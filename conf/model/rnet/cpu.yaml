@@ -3,7 +3,7 @@
 _target_: psvh.nets.RNet
 _convert_: all
 in_channels: ${ablation.rnet_inputs}   # 1, 2 or 4 input maps, set by the ablation
-channels: [32, 64, 128]          # at 16³ (the 32³ maps as 2³ cells: 8·C channels), 8³, 4³
+channels: [16, 64, 128]          # at 16³ (the 32³ maps as 2³ cells: 8·C channels), 8³, 4³; 32 at 16³ before: 1.9× the FLOPs
 first_kernel: 3
 bottleneck_channels: 128
 block_convs: [1, 1]              # convs after the up-convs at 8³, 16³
