@@ -26,7 +26,10 @@ def test_channels_last_model_gives_the_same_outputs():
 def test_forward_report_is_consistent():
     r = bench_forward("cpu", torch.device("cpu"), None, limit=1000.0, repeat=1, compile=False)
     assert set(r) >= {"eager_nchw", "eager", "gflops_per_image", "best", "ms_per_image", "fraction_of_matmul"}
-    assert r["gflops_per_image"] > 1.0  # the cpu preset: ≈ 2.3 GFLOPs/img
+    # the full forward counts what the four nets count one by one (python -m psvh.nets.summary), the hull adding little
+    from psvh.nets.summary import load_preset, measure_preset
+    nets = sum(gflops for _, gflops in measure_preset(load_preset("cpu")).values())
+    assert nets <= r["gflops_per_image"] < 1.05 * nets
     for mode in ("eager_nchw", "eager"):
         m = r[mode]
         expected = r["gflops_per_image"] * 1000.0 / m["ms_per_image"] / 1000.0
