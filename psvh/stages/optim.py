@@ -45,8 +45,7 @@ def adam_per_net(nets: Mapping[str, nn.Module], lr: Mapping[str, float], milesto
     to ``gamma`` × lr over ``total_steps`` (:class:`CosineFactor`; milestones are not read).
 
     The Adam is torch's fused one where every parameter allows it (floating point, on a CPU or CUDA device):
-    the same update as the per-tensor loops, in one kernel, 3.5× faster on the cpu preset's 5.8 M stage-1
-    parameters (README, Speed)."""
+    the same update as torch's per-tensor loops, in one kernel (a few % of a cpu-preset training step)."""
     if schedule not in SCHEDULES:
         raise ValueError(f"schedule must be one of {SCHEDULES}, got {schedule!r}")
     missing = [n for n in nets if n not in lr]
