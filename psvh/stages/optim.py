@@ -53,9 +53,9 @@ def adam_per_net(nets: Mapping[str, nn.Module], lr: Mapping[str, float], milesto
         raise ValueError(f"no learning rate for {missing}; set training.<stage>.module.lr.<net>")
     groups = [{"params": [p for p in net.parameters() if p.requires_grad], "lr": float(lr[name]), "name": name}
               for name, net in nets.items()]
-    params = [p for g in groups for p in g["params"]]
-    fused = all(p.is_floating_point() and p.device.type in ("cpu", "cuda") for p in params)
-    optimizer = torch.optim.Adam([g for g in groups if g["params"]], weight_decay=weight_decay, fused=fused)
+    groups = [g for g in groups if g["params"]]
+    fused = all(p.is_floating_point() and p.device.type in ("cpu", "cuda") for g in groups for p in g["params"])
+    optimizer = torch.optim.Adam(groups, weight_decay=weight_decay, fused=fused)
     if schedule == "cosine":
         if total_steps is None:
             raise ValueError("schedule='cosine' needs total_steps (the stage's max_steps)")
