@@ -20,8 +20,10 @@ evaluate: true          # evaluate the last stage on the test split and write me
 # '+test_data.categories=[chair]' +test_data.test_split=all. A test root is read, never generated into.
 test_data: {}
 # Also report each IoU at the threshold chosen on the val split (metrics.json: val_chosen; the paper's fixed 0.4
-# stays the main column). Costs one evaluation of the val split per checkpoint, cached beside it.
-choose_thresholds_on_val: true
+# stays the main column). Costs one evaluation of the val split per checkpoint (about 14 s on a 2-core AVX2 CPU),
+# cached beside it. Off for a single run (`make run`); every job of `make ablations` turns it on
+# (conf/sweep/ablations.yaml, conf/sweep/eval/baselines.yaml) for table1_val_chosen.md.
+choose_thresholds_on_val: false
 # F-score@1 % beside every IoU of the evaluations (psvh/evaluation/fscore.py: 8192 points on the marching-cubes
 # surfaces, distance 1 % of the grid's side; each threshold also chosen on val): metrics.json's fscore_* blocks,
 # baselines included. CPU-bound: about 6 ms per scored grid on a 2-core AMD EPYC

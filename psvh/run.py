@@ -127,5 +127,8 @@ def preflight(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
+    from psvh.allocator import keep_freed_memory
+
     preflight(sys.argv[1:])
+    keep_freed_memory()  # fewer page faults per training step; changes no value (psvh/allocator.py)
     main()

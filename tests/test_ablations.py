@@ -346,6 +346,7 @@ def test_every_sweep_job_composes_with_its_role(compose_psvh):
     # Table 2 reads IoU only; Table 1's F-score and val-chosen thresholds stay on for every ablation job
     assert not images.fscore and not images.choose_thresholds_on_val
     assert cfg.fscore and cfg.choose_thresholds_on_val and base.fscore and base.choose_thresholds_on_val
+    assert not compose_psvh("+stage=finetune").choose_thresholds_on_val  # a single run (make run) leaves it out
     real = compose_psvh("+sweep/eval=sim_to_real", "test_data.root=/r", "test_data.categories=[car]")
     assert (real.stage.name, real.ablation.name, real.sweep_job) == ("eval", "full", "sim_to_real")
     assert dict(real.test_data) == {"root": "/r", "categories": ["car"], "test_split": "all", "background_prob": 0}

@@ -8,6 +8,7 @@ defaults:
   - /stage: finetune
 
 sweep_job: ablation   # the role psvh.ablations reads back from each run folder's config.yaml
+choose_thresholds_on_val: true   # table1_val_chosen.md (off in a single run: conf/config.yaml)
 
 hydra:
   sweeper:

@@ -21,6 +21,9 @@ from psvh.precision import cpu_name, cpu_precision
 
 
 def main(argv: list[str] | None = None) -> int:
+    from psvh.allocator import keep_freed_memory
+
+    keep_freed_memory()  # as psvh.run does, so the bench measures what make run runs
     usage = importlib.import_module(__package__).__doc__.split("\n\n")[0]  # the package's docstring
     parser = argparse.ArgumentParser(prog="python -m psvh.bench", description=usage)
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"))

@@ -8,3 +8,4 @@ defaults:
 
 sweep_job: baselines
 baselines: true
+choose_thresholds_on_val: true   # the baselines' rows of table1_val_chosen.md
