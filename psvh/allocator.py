@@ -9,7 +9,8 @@ PyTorch's CPU performance guide suggests jemalloc or tcmalloc for the same reaso
 so the heap grows to the step's peak once and stays there. It changes where memory comes from, never a value.
 
 Measured (README, Speed): ``python -m psvh.bench --quick --training-only`` on a 2-core AMD EPYC, interleaved runs.
-Nothing is done off glibc (macOS, musl) or when the user set any ``MALLOC_*_`` variable: theirs wins.
+Nothing is done off glibc (macOS, musl), when the user set any ``MALLOC_*_`` variable (theirs wins), or with
+``PSVH_MALLOC=glibc`` (glibc's defaults, e.g. to measure the difference).
 """
 
 from __future__ import annotations
@@ -32,8 +33,9 @@ _USER_SETTINGS = ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "MALLOC_TO
 
 def keep_freed_memory() -> bool:
     """Set glibc's mmap threshold, trim threshold and top pad (module docstring) for this process, from now on.
-    Returns whether they were set (False off glibc, or when a ``MALLOC_*_`` environment variable is set)."""
-    if not sys.platform.startswith("linux") or any(name in os.environ for name in _USER_SETTINGS):
+    Returns whether they were set (False off glibc, with ``PSVH_MALLOC=glibc`` or a ``MALLOC_*_`` variable)."""
+    if (not sys.platform.startswith("linux") or os.environ.get("PSVH_MALLOC") == "glibc"
+            or any(name in os.environ for name in _USER_SETTINGS)):
         return False
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")

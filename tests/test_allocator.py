@@ -47,3 +47,6 @@ def test_a_repeated_step_faults_its_buffers_in_once_instead_of_every_time():
 def test_a_user_malloc_setting_wins(monkeypatch):
     monkeypatch.setenv("MALLOC_ARENA_MAX", "2")
     assert keep_freed_memory() is False
+    monkeypatch.delenv("MALLOC_ARENA_MAX")
+    monkeypatch.setenv("PSVH_MALLOC", "glibc")
+    assert keep_freed_memory() is False

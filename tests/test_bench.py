@@ -113,3 +113,16 @@ def test_compare_interleaves_arms_within_each_round_and_stage():
     assert rows[1]["make_run_ratio"] == 0.75
     text = format_compare({"rounds": 2, "steps": 4, "arms": rows})
     assert "60 s (0.75)" in text and "400 ms (0.80)" in text
+
+
+def test_compare_gives_an_arm_that_changes_the_data_its_own_data_module(tiny_r2n2, tiny_overrides):
+    """A batch-size or augmentation arm is timed on its own loader; arms with the same data share one."""
+    from psvh.bench.compare import arm_datamodules
+    from psvh.compose import compose_config
+
+    base = [o for o in tiny_overrides if not o.startswith("data.batch_size")]
+    arms = [compose_config("+stage=finetune", *base, *extra) for extra in
+            ([], ["model.rnet.channels=[24,64,128]"], ["training.batch_size=4"])]
+    modules = arm_datamodules(arms)
+    assert modules[0] is modules[1] and modules[2] is not modules[0]
+    assert (modules[0].batch_size, modules[2].batch_size) == (32, 4)

@@ -49,13 +49,28 @@ def summarise(times: dict[tuple[int, str], list[float]], names: Sequence[str],
     return rows
 
 
+def arm_datamodules(cfgs: Sequence) -> list:
+    """One set-up data module per arm; arms whose ``data`` config is the same share one (an arm that changes
+    the batch size or the augmentation is timed on its own data)."""
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    built: dict[str, object] = {}
+    out = []
+    for cfg in cfgs:
+        key = OmegaConf.to_yaml(cfg.data, resolve=True)
+        if key not in built:
+            built[key] = instantiate(cfg.data)
+            built[key].setup()
+        out.append(built[key])
+    return out
+
+
 def bench_compare(arms: Sequence[str], device, rounds: int = 3, steps: int = 12, skip: int = 2) -> dict:
     """Interleaved step times of each arm (a space-separated override string; ``''`` = the default) on
     generated data (16 models per category): ``{"rounds", "steps", "arms": summarise(...)}``."""
     import tempfile
     from pathlib import Path
-
-    from hydra.utils import instantiate
 
     from psvh.bench.training import StepTimer, fit_steps
     from psvh.compose import compose_config
@@ -71,12 +86,11 @@ def bench_compare(arms: Sequence[str], device, rounds: int = 3, steps: int = 12,
         trainer_cfg = "trainer=gpu" if device.type == "cuda" else "trainer=cpu"
         cfgs = [compose_config("+stage=finetune", f"data.root={root}", "data.generate=null", "logger=none",
                                "callbacks=none", trainer_cfg, *arm.split(), output_root=f"{tmp}/out") for arm in arms]
-        datamodule = instantiate(cfgs[0].data)
-        datamodule.setup()
+        datamodules = arm_datamodules(cfgs)
 
         def measure(arm: int, stage: str) -> list[float]:
             timer = StepTimer()
-            fit_steps(cfgs[arm], stage, datamodule, steps, timer)
+            fit_steps(cfgs[arm], stage, datamodules[arm], steps, timer)
             return timer.times[skip:]
 
         try:
