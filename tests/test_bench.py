@@ -51,7 +51,8 @@ def test_format_report_prints_every_row():
                            "loader_images_per_s": 1600, "loader_over_training": 10.7,
                            **{f"train_{s}_{k}": v for s in ("coarse", "refine", "finetune")
                               for k, v in (("gflops_per_step", 120.0), ("achieved_gflops_per_s", 900.0),
-                                           ("fraction_of_matmul", 0.53))},
+                                           ("fraction_of_matmul", 0.53), ("page_faults_per_step", 4321),
+                                           ("system_ms_per_step", 12.5))},
                            "make_run_training_tflops": 155.2, "make_run_steps": {"coarse": 1000, "refine": 300,
                                                                                  "finetune": 150}},
               "peak_rss_mb": 1700.0}
@@ -60,6 +61,7 @@ def test_format_report_prints_every_row():
     assert "3.5 %" in text and "compile 14 s" in text and "10.7×" in text
     assert "cudnn.benchmark False: as in training (trainer=cpu benchmark: False)" in text
     assert text.count("     0.53") == 3 and "make run trains 155.2 TFLOPs" in text and "1000/300/150 steps" in text
+    assert text.count("         4321         12.5") == 3  # faults and system time per step (psvh.allocator)
     assert "AMX" in text  # which of the README's two make-run times applies to this CPU
     assert text.splitlines()[0].startswith("device cpu (x86_64), 2 threads")  # a report from before the cpu key
     assert format_report({**report, "cpu": "AMD EPYC 7B13"}).splitlines()[0].startswith("device cpu (AMD EPYC 7B13)")

@@ -109,11 +109,14 @@ def format_report(r: dict) -> str:
     if "compare" in r:
         return "\n".join([*lines, "", format_compare(r["compare"]), f"peak RSS {r['peak_rss_mb']:.0f} MB"])
     t = r["training"]
-    lines += ["", f"{'training':<10}{'images/s':>10}{'GFLOPs/step':>13}{'GFLOP/s':>10}{'÷ matmul':>10}"]
+    lines += ["", f"{'training':<10}{'images/s':>10}{'GFLOPs/step':>13}{'GFLOP/s':>10}{'÷ matmul':>10}"
+              f"{'faults/step':>13}{'sys ms/step':>13}"]
     for s in ("coarse", "refine", "finetune"):
         fraction = t.get(f"train_{s}_fraction_of_matmul", 0)
         lines.append(f"{s:<10}{t[f'train_{s}_images_per_s']:>10.1f}{t[f'train_{s}_gflops_per_step']:>13.1f}"
-                     f"{t[f'train_{s}_achieved_gflops_per_s']:>10.0f}{fraction:>10.2f}")
+                     f"{t[f'train_{s}_achieved_gflops_per_s']:>10.0f}{fraction:>10.2f}"
+                     f"{t.get(f'train_{s}_page_faults_per_step', float('nan')):>13.0f}"
+                     f"{t.get(f'train_{s}_system_ms_per_step', float('nan')):>13.1f}")
     steps = t["make_run_steps"]
     lines += [f"make run trains {t['make_run_training_tflops']} TFLOPs (forward + backward + optimiser; "
               f"{steps['coarse']}/{steps['refine']}/{steps['finetune']} steps)",

@@ -3,6 +3,8 @@ training uses, and each stage's real training loop, the data loader and data gen
 
 from __future__ import annotations
 
+import resource
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -33,27 +35,34 @@ def training_cudnn_benchmark(device: torch.device, *overrides: str) -> tuple[boo
 
 
 class StepTimer(L.Callback):
-    """Wall time of every training step (``times``, seconds); with ``count_flops_at``, the FLOPs (forward,
-    backward, optimiser) of that step, counted by FlopCounterMode on the real step (``flops``; that step is not
-    timed: counting slows it)."""
+    """Wall time of every training step (``times``, seconds) and the process's minor page faults and system CPU
+    time in it (``faults``, ``system_s``; :mod:`psvh.allocator` is what moves them); with ``count_flops_at``, the
+    FLOPs (forward, backward, optimiser) of that step, counted by FlopCounterMode on the real step (``flops``;
+    that step is not timed: counting slows it)."""
 
     def __init__(self, count_flops_at: int | None = None):
         self.times: list[float] = []
+        self.faults: list[int] = []
+        self.system_s: list[float] = []
         self.count_flops_at, self.flops, self._counter = count_flops_at, 0, None
 
     def on_train_batch_start(self, trainer, module, batch, batch_idx):
         if batch_idx == self.count_flops_at:
             self._counter = FlopCounterMode(display=False)
             self._counter.__enter__()
+        self.usage = resource.getrusage(resource.RUSAGE_SELF)
         self.t = time.perf_counter()
 
     def on_train_batch_end(self, trainer, module, outputs, batch, batch_idx):
         elapsed = time.perf_counter() - self.t
+        usage = resource.getrusage(resource.RUSAGE_SELF)
         if self._counter is not None:
             self._counter.__exit__(None, None, None)
             self.flops, self._counter = self._counter.get_total_flops(), None
         else:
             self.times.append(elapsed)
+            self.faults.append(usage.ru_minflt - self.usage.ru_minflt)
+            self.system_s.append(usage.ru_stime - self.usage.ru_stime)
 
 
 def fit_steps(cfg, stage: str, datamodule, max_steps: int, timer: StepTimer) -> None:
@@ -102,6 +111,8 @@ def bench_training_and_data(device: torch.device, steps: int, limit: float | Non
             fit_steps(cfg, stage, dm, steps + 2, timer)
             step = sorted(timer.times[2:])[len(timer.times[2:]) // 2]
             out[f"train_{stage}_images_per_s"] = round(batch_size / step, 1)
+            out[f"train_{stage}_page_faults_per_step"] = round(statistics.median(timer.faults[2:]))
+            out[f"train_{stage}_system_ms_per_step"] = round(1e3 * statistics.median(timer.system_s[2:]), 1)
             out[f"train_{stage}_gflops_per_step"] = round(timer.flops / 1e9, 2)
             out[f"train_{stage}_achieved_gflops_per_s"] = round(timer.flops / 1e9 / step, 1)
             if limit:
