@@ -85,10 +85,13 @@ class PSVHModel(nn.Module):
             raise ValueError(f"a {source} hull needs a silhouette and a pose")
         return self.hull(silhouette.float(), pose.float(), K.float())
 
-    def coarse(self, image: Tensor, category: Tensor | None = None) -> dict[str, Tensor]:
-        """V-, S- and P-Net on ``image`` (B, 3, 128, 128); ``category`` (B,) picks P-Net's head (one head: None)."""
+    def coarse(self, image: Tensor, category: Tensor | None = None, vnet_images: int | None = None) -> dict[str, Tensor]:
+        """V-, S- and P-Net on ``image`` (B, 3, 128, 128); ``category`` (B,) picks P-Net's head (one head: None).
+        ``vnet_images``: V-Net on the first this-many images only (``coarse_logits`` then has that batch; stage 1's
+        ``training.coarse.module.vnet_images``); None: all."""
         pose, angle_logits = self.pnet.forward_with_logits(image, category)
-        out = {"coarse_logits": self.vnet(image), "silhouette_logits": self.snet(image), "pose": pose}
+        v_image = image if vnet_images is None else image[:vnet_images]
+        out = {"coarse_logits": self.vnet(v_image), "silhouette_logits": self.snet(image), "pose": pose}
         if angle_logits is not None:
             out["angle_logits"] = angle_logits
         return out

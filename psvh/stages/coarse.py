@@ -11,20 +11,32 @@ from psvh.stages.training import TrainingStage
 
 class CoarseStage(TrainingStage):
     """Args (besides :class:`TrainingStage`'s): pose_weights α, β, γ of eq. 2, angle_ce_weight (cross-entropy on
-    P-Net's angle bins, when it has them). R-Net is untrained here: validation measures V, S and the pose."""
+    P-Net's angle bins, when it has them), vnet_images: V-Net's loss on the first this-many images of each batch
+    (None: all). The three losses are separate (one net each), so V-Net, the costly one, may see fewer images
+    per step than S- and P-Net, whose pose needs them. R-Net is untrained here: validation measures V, S and
+    the pose."""
 
     stage_name = "coarse"
     default_trains = ("vnet", "snet", "pnet")
 
     def __init__(self, *args, pose_weights: Sequence[float] = (1.0, 0.01, 0.2), angle_ce_weight: float = 0.1,
-                 **kwargs):
+                 vnet_images: int | None = None, **kwargs):
         kwargs["refine"] = False
         super().__init__(*args, **kwargs)
+        if vnet_images is not None and int(vnet_images) < 1:
+            raise ValueError(f"training.coarse.module.vnet_images={vnet_images}: expected a count >= 1, or null")
         self.pose_weights, self.angle_ce_weight = tuple(pose_weights), angle_ce_weight
+        self.vnet_images = None if vnet_images is None else int(vnet_images)
 
     def training_step(self, batch: dict, batch_idx: int):
-        out = self.predict_all(batch, "none", refine=False)
-        losses = {"voxel": occupancy_bce(out["coarse_logits"], batch["voxels"]),
+        if self.vnet_images is None:
+            out = self.predict_all(batch, "none", refine=False)
+            voxels = batch["voxels"]
+        else:  # V-Net on the first vnet_images images only; S- and P-Net on all of them
+            n = self.vnet_images
+            out = self.model.coarse(batch["image"], batch.get("category"), vnet_images=n)
+            voxels = batch["voxels"][:n]
+        losses = {"voxel": occupancy_bce(out["coarse_logits"], voxels),
                   "silhouette": occupancy_bce(out["silhouette_logits"], batch["silhouette"])}
         losses.update(pose_l1(out["pose"], batch["pose"], *self.pose_weights))
         losses["loss"] = losses["voxel"] + losses["silhouette"] + losses["pose"]

@@ -265,3 +265,33 @@ def test_missing_learning_rate_is_a_clear_error(make_module):
     module = make_module("finetune", "~training.finetune.module.lr.rnet")
     with pytest.raises(ValueError, match=r"no learning rate for \['rnet'\]"):
         module.configure_optimizers()
+
+
+def test_vnet_images_trains_vnet_on_the_first_images_and_the_others_on_all(make_module, compose_psvh, tiny_overrides):
+    """training.coarse.module.vnet_images=1 on a batch of 2: V-Net's gradient is that of its loss on image 0
+    alone, S- and P-Net's those of the whole batch (the three losses are separate)."""
+    cfg = compose_psvh(*tiny_overrides, "data.background_prob=0")
+    dm = instantiate(cfg.data)
+    dm.setup()
+    batch = next(iter(dm.train_dataloader()))
+    assert len(batch["image"]) == 2
+
+    def grads(module, loss_of) -> dict[str, list[torch.Tensor]]:
+        module.train()
+        module.zero_grad()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # self.log without a Trainer
+            loss_of(module).backward()
+        return {n: [torch.zeros_like(p) if p.grad is None else p.grad.clone()  # None: unused (another category's head)
+                    for p in getattr(module.model, n).parameters()] for n in ("vnet", "snet", "pnet")}
+
+    sliced = grads(make_module("coarse", "+training.coarse.module.vnet_images=1"), lambda m: m.training_step(batch, 0))
+    whole = grads(make_module("coarse"), lambda m: m.training_step(batch, 0))
+    from psvh.stages.losses import occupancy_bce
+
+    first = grads(make_module("coarse"), lambda m: occupancy_bce(m.model.vnet(batch["image"][:1]), batch["voxels"][:1]))
+    close = lambda a, b: all(torch.allclose(x, y, rtol=1e-5, atol=1e-7) for x, y in zip(a, b))  # noqa: E731
+    assert close(sliced["vnet"], first["vnet"]) and not close(sliced["vnet"], whole["vnet"])
+    assert close(sliced["snet"], whole["snet"]) and close(sliced["pnet"], whole["pnet"])
+    with pytest.raises(ValueError, match="vnet_images"):
+        make_module("coarse", "+training.coarse.module.vnet_images=0")
