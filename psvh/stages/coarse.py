@@ -29,14 +29,8 @@ class CoarseStage(TrainingStage):
         self.vnet_images = None if vnet_images is None else int(vnet_images)
 
     def training_step(self, batch: dict, batch_idx: int):
-        if self.vnet_images is None:
-            out = self.predict_all(batch, "none", refine=False)
-            voxels = batch["voxels"]
-        else:  # V-Net on the first vnet_images images only; S- and P-Net on all of them
-            n = self.vnet_images
-            out = self.model.coarse(batch["image"], batch.get("category"), vnet_images=n)
-            voxels = batch["voxels"][:n]
-        losses = {"voxel": occupancy_bce(out["coarse_logits"], voxels),
+        out = self.model.coarse(batch["image"], batch.get("category"), vnet_images=self.vnet_images)
+        losses = {"voxel": occupancy_bce(out["coarse_logits"], batch["voxels"][:self.vnet_images]),
                   "silhouette": occupancy_bce(out["silhouette_logits"], batch["silhouette"])}
         losses.update(pose_l1(out["pose"], batch["pose"], *self.pose_weights))
         losses["loss"] = losses["voxel"] + losses["silhouette"] + losses["pose"]
