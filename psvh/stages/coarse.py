@@ -5,14 +5,16 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from psvh.data.loaders import rank_batch_size
 from psvh.stages.losses import angle_bin_ce, occupancy_bce, pose_l1
 from psvh.stages.training import TrainingStage
 
 
 class CoarseStage(TrainingStage):
     """Args (besides :class:`TrainingStage`'s): pose_weights α, β, γ of eq. 2, angle_ce_weight (cross-entropy on
-    P-Net's angle bins, when it has them), vnet_images: V-Net's loss on the first this-many images of each batch
-    (None: all). The three losses are separate (one net each), so V-Net, the costly one, may see fewer images
+    P-Net's angle bins, when it has them), vnet_images: V-Net's loss on the first this-many images of each step's
+    batch, counted over all ranks as ``training.batch_size`` is (each of N DDP ranks takes vnet_images / N of its
+    shard; None: all). The three losses are separate (one net each), so V-Net, the costly one, may see fewer images
     per step than S- and P-Net, whose pose needs them. R-Net is untrained here: validation measures V, S and
     the pose."""
 
@@ -29,8 +31,11 @@ class CoarseStage(TrainingStage):
         self.vnet_images = None if vnet_images is None else int(vnet_images)
 
     def training_step(self, batch: dict, batch_idx: int):
-        out = self.model.coarse(batch["image"], batch.get("category"), vnet_images=self.vnet_images)
-        losses = {"voxel": occupancy_bce(out["coarse_logits"], batch["voxels"][:self.vnet_images]),
+        n = self.vnet_images
+        if n is not None:  # a count over all ranks, as the batch size is: this rank's share
+            n = rank_batch_size(n, self._trainer.world_size if self._trainer is not None else 1)
+        out = self.model.coarse(batch["image"], batch.get("category"), vnet_images=n)
+        losses = {"voxel": occupancy_bce(out["coarse_logits"], batch["voxels"][:n]),
                   "silhouette": occupancy_bce(out["silhouette_logits"], batch["silhouette"])}
         losses.update(pose_l1(out["pose"], batch["pose"], *self.pose_weights))
         losses["loss"] = losses["voxel"] + losses["silhouette"] + losses["pose"]
