@@ -64,6 +64,7 @@ class PSVHModel(nn.Module):
                  channels_last: bool = True):
         super().__init__()
         self.vnet, self.snet, self.pnet, self.rnet, self.hull = vnet, snet, pnet, rnet, hull
+        self.channels_last = channels_last
         if channels_last:
             for net in (vnet, snet, pnet, rnet):
                 channels_last_(net)
@@ -89,6 +90,8 @@ class PSVHModel(nn.Module):
         """V-, S- and P-Net on ``image`` (B, 3, 128, 128); ``category`` (B,) picks P-Net's head (one head: None).
         ``vnet_images``: V-Net on the first this-many images only (``coarse_logits`` then has that batch; stage 1's
         ``training.coarse.module.vnet_images``); None: all."""
+        if self.channels_last:  # once for the three nets: each conv would reorder it forward and again backward
+            image = image.contiguous(memory_format=torch.channels_last)
         pose, angle_logits = self.pnet.forward_with_logits(image, category)
         v_image = image if vnet_images is None else image[:vnet_images]
         out = {"coarse_logits": self.vnet(v_image), "silhouette_logits": self.snet(image), "pose": pose}

@@ -200,6 +200,8 @@ def space_to_depth_3d(x: torch.Tensor, factor: int = 2) -> torch.Tensor:
     f = factor
     if D % f or H % f or W % f:
         raise ValueError(f"space_to_depth_3d: size {D}×{H}×{W} is not divisible by {f}")
+    # NCDHW out: writing channels-last-3d here (the layout R-Net's first conv reads) saves that conv a reorder
+    # but gathers f-strided voxels into each output row, and measured 3-5 % slower refine steps (one thread).
     x = x.reshape(B, C, D // f, f, H // f, f, W // f, f).permute(0, 1, 3, 5, 7, 2, 4, 6)
     return x.reshape(B, C * f**3, D // f, H // f, W // f)
 
@@ -211,7 +213,9 @@ def depth_to_space_3d(x: torch.Tensor, factor: int = 2) -> torch.Tensor:
     if Cf % f**3:
         raise ValueError(f"depth_to_space_3d: {Cf} channels are not a multiple of {f}³")
     C = Cf // f**3
-    x = x.reshape(B, C, f, f, f, D, H, W).permute(0, 1, 5, 2, 6, 3, 7, 4)
+    # Read through the channels-last-3d view: a conv's output under channels_last_ weights is in that layout, so
+    # the reshape below is a view and the shuffle costs one copy instead of two (NCDHW input: two, as before).
+    x = x.permute(0, 2, 3, 4, 1).reshape(B, D, H, W, C, f, f, f).permute(0, 4, 1, 5, 2, 6, 3, 7)
     return x.reshape(B, C, D * f, H * f, W * f)
 
 

@@ -27,6 +27,29 @@ def test_depth_to_space_inverts_space_to_depth() -> None:
     assert torch.equal(space_to_depth_3d(depth_to_space_3d(y)), y)
 
 
+def test_shuffles_are_exact_in_either_layout() -> None:
+    """Layouts are a speed matter only: depth-to-space reads a channels-last-3d input (a conv's output under
+    channels_last_ weights) through a view and gives the same values as from NCDHW. Space-to-depth checked
+    against a plain loop over the hand-checked channel order above, gradients too."""
+    x = torch.randn(2, 3, 4, 6, 8, requires_grad=True)
+    y = space_to_depth_3d(x)
+    # each value by the channel order of test_space_to_depth_channel_order_by_hand, from a plain loop
+    ref = torch.empty(2, 24, 2, 3, 4)
+    for ch in range(3):
+        for a in range(2):
+            for b in range(2):
+                for c in range(2):
+                    ref[:, ch * 8 + (a * 2 + b) * 2 + c] = x.detach()[:, ch, a::2, b::2, c::2]
+    assert torch.equal(y, ref)
+    w = torch.randn(y.shape)
+    (y * w).sum().backward()  # the gradient of a linear map is its transpose: depth-to-space of w
+    assert torch.equal(x.grad, depth_to_space_3d(w))
+    z = torch.randn(2, 16, 3, 2, 4)
+    z_last = z.contiguous(memory_format=torch.channels_last_3d)
+    assert torch.equal(depth_to_space_3d(z_last), depth_to_space_3d(z))
+    assert torch.equal(space_to_depth_3d(depth_to_space_3d(z_last)), z)
+
+
 def test_space_to_depth_rejects_odd_sizes() -> None:
     with pytest.raises(ValueError, match="not divisible by 2"):
         space_to_depth_3d(torch.zeros(1, 1, 4, 5, 4))
