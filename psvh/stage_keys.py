@@ -73,6 +73,8 @@ def stage_key(cfg: DictConfig, stage: str) -> str:
     training = OmegaConf.to_container(cfg.training[stage], resolve=True)
     if training.get("ema_decay") is None:  # off (the default): as before the option existed
         training.pop("ema_decay", None)
+    if training.get("module", {}).get("vnet_images", 0) is None:  # V-Net on every image: as before it existed
+        training["module"].pop("vnet_images")
     parts = {"stage": stage, "seed": cfg.seed, "precision": str(cfg.trainer.precision), "training": training}
     world_size = _world_size(cfg)
     if world_size != 1:

@@ -10,5 +10,6 @@ training:
     val_check_interval: 400
     module:
       milestones: {vnet: [300], snet: [300], pnet: [300]}
+      vnet_images: null          # V-Net on every image, as in the probe rows recorded before it became the default
 fscore: false                    # the probe reads IoU, silhouette and pose only
 choose_thresholds_on_val: false

@@ -8,3 +8,4 @@ training:
   coarse:
     module:
       lr: {vnet: 1.0e-3}
+      vnet_images: null          # that default trained V-Net on every image

@@ -27,6 +27,9 @@ coarse:
     gamma: 0.1
     pose_weights: [1.0, 0.01, 4.0]     # alpha (angles, turns), beta (t_u, t_v, px), gamma (t_Z, grid units)
     angle_ce_weight: 1.0               # cross-entropy on P-Net's angle bins (model.pnet.angle_head=bins)
+    # V-Net's loss on the first 24 images of each batch of 32 (S- and P-Net on all 32: P-Net needs the images,
+    # README: Speed): stage 1 in about 0.8 of its time, Table 1's margins kept on seeds 0 and 1. null: all.
+    vnet_images: 24
 refine:
   max_steps: 360
   val_check_interval: 180

@@ -10,6 +10,7 @@ coarse:
   module:
     lr: {vnet: 1.0e-4, snet: 1.0e-4, pnet: 1.0e-5}
     milestones: {vnet: [20000, 60000], snet: [20000, 60000], pnet: [60000]}
+    vnet_images: null            # the paper trains V-Net on every image
 refine:
   max_steps: 80000
   val_check_interval: 5000
