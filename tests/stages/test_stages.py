@@ -285,8 +285,8 @@ def test_vnet_images_trains_vnet_on_the_first_images_and_the_others_on_all(make_
         return {n: [torch.zeros_like(p) if p.grad is None else p.grad.clone()  # None: unused (another category's head)
                     for p in getattr(module.model, n).parameters()] for n in ("vnet", "snet", "pnet")}
 
-    sliced = grads(make_module("coarse", "+training.coarse.module.vnet_images=1"), lambda m: m.training_step(batch, 0))
-    whole = grads(make_module("coarse"), lambda m: m.training_step(batch, 0))
+    sliced = grads(make_module("coarse", "training.coarse.module.vnet_images=1"), lambda m: m.training_step(batch, 0))
+    whole = grads(make_module("coarse", "training.coarse.module.vnet_images=null"), lambda m: m.training_step(batch, 0))
     from psvh.stages.losses import occupancy_bce
 
     first = grads(make_module("coarse"), lambda m: occupancy_bce(m.model.vnet(batch["image"][:1]), batch["voxels"][:1]))
@@ -294,4 +294,4 @@ def test_vnet_images_trains_vnet_on_the_first_images_and_the_others_on_all(make_
     assert close(sliced["vnet"], first["vnet"]) and not close(sliced["vnet"], whole["vnet"])
     assert close(sliced["snet"], whole["snet"]) and close(sliced["pnet"], whole["pnet"])
     with pytest.raises(ValueError, match="vnet_images"):
-        make_module("coarse", "+training.coarse.module.vnet_images=0")
+        make_module("coarse", "training.coarse.module.vnet_images=0")
