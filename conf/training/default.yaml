@@ -1,7 +1,7 @@
 # Stage schedules for the embedded benchmark on a laptop CPU (the paper's: training=paper). Refine and finetune
-# are 360 and 200 steps (were 600 and 300): with V-Net's 8³ decoder and R-Net's 16 channels at 16³, make run
-# trains 97.6 TFLOPs (python -m psvh.bench --quick --training-only), 29 % of the 342 before issue #15, and keeps
-# Table 1's margins (README: Speed).
+# are 360 and 200 steps (were 600 and 300): with V-Net's 8³ decoder, R-Net's 16 channels at 16³ and V-Net's
+# stage-1 loss on 24 of each batch's 32 images, make run trains 86.6 TFLOPs (python -m psvh.bench --quick
+# --training-only), 25 % of the 342 before issue #15, and keeps Table 1's margins on seeds 0 and 1 (README: Speed).
 # Each stage: Trainer length/validation settings, and `module` = the LightningModule with its optimiser: Adam, one
 # lr per net, divided by 1/gamma at each milestone; +training.<stage>.module.schedule=cosine decays every lr to
 # gamma x lr at max_steps instead (psvh/stages/optim.py; measured: README, Speed).
