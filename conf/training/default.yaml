@@ -28,7 +28,8 @@ coarse:
     pose_weights: [1.0, 0.01, 4.0]     # alpha (angles, turns), beta (t_u, t_v, px), gamma (t_Z, grid units)
     angle_ce_weight: 1.0               # cross-entropy on P-Net's angle bins (model.pnet.angle_head=bins)
     # V-Net's loss on the first 24 images of each batch of 32 (S- and P-Net on all 32: P-Net needs the images,
-    # README: Speed): stage 1 in about 0.8 of its time, Table 1's margins kept on seeds 0 and 1. null: all.
+    # README: Speed): stage 1 in about 0.8 of its time, Table 1's margins kept on seeds 0 and 1. null: all. A count,
+    # not a fraction: with another training.batch_size, set it too.
     vnet_images: 24
 refine:
   max_steps: 360
