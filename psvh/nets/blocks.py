@@ -201,7 +201,7 @@ def space_to_depth_3d(x: torch.Tensor, factor: int = 2) -> torch.Tensor:
     if D % f or H % f or W % f:
         raise ValueError(f"space_to_depth_3d: size {D}×{H}×{W} is not divisible by {f}")
     # NCDHW out: writing channels-last-3d here (the layout R-Net's first conv reads) saves that conv a reorder
-    # but gathers f-strided voxels into each output row, and measured 3-5 % slower refine steps (one thread).
+    # but gathers f-strided voxels into each output row, and measured 3-6 % slower refine steps (one thread).
     x = x.reshape(B, C, D // f, f, H // f, f, W // f, f).permute(0, 1, 3, 5, 7, 2, 4, 6)
     return x.reshape(B, C * f**3, D // f, H // f, W // f)
 
