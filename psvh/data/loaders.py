@@ -27,12 +27,13 @@ def resolve_num_workers(num_workers: int | str, local_world_size: int = 1, cpus:
     return max(1, min(8, cpus // max(1, local_world_size) - 1))
 
 
-def rank_batch_size(batch_size: int, world_size: int) -> int:
+def rank_batch_size(batch_size: int, world_size: int, setting: str = "training.batch_size") -> int:
     """Each rank's share of ``batch_size``, which is the batch of one optimiser step over all ranks: learning
-    rates and milestones then mean the same at any world size."""
+    rates and milestones then mean the same at any world size. ``setting``: the config key the count comes from,
+    named in the error."""
     if batch_size % world_size:
-        raise ValueError(f"data.batch_size={batch_size} (the batch of one step, all ranks together) is not "
-                         f"divisible by the {world_size} ranks; set training.batch_size to a multiple of it")
+        raise ValueError(f"{setting}={batch_size} (images of one step, all ranks together) is not divisible by "
+                         f"the {world_size} ranks; set {setting} to a multiple of {world_size}")
     return batch_size // world_size
 
 

@@ -33,7 +33,8 @@ class CoarseStage(TrainingStage):
     def training_step(self, batch: dict, batch_idx: int):
         n = self.vnet_images
         if n is not None:  # a count over all ranks, as the batch size is: this rank's share
-            n = rank_batch_size(n, self._trainer.world_size if self._trainer is not None else 1)
+            n = rank_batch_size(n, self._trainer.world_size if self._trainer is not None else 1,
+                                "training.coarse.module.vnet_images")
         out = self.model.coarse(batch["image"], batch.get("category"), vnet_images=n)
         losses = {"voxel": occupancy_bce(out["coarse_logits"], batch["voxels"][:n]),
                   "silhouette": occupancy_bce(out["silhouette_logits"], batch["silhouette"])}

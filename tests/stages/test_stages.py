@@ -295,3 +295,8 @@ def test_vnet_images_trains_vnet_on_the_first_images_and_the_others_on_all(make_
     assert close(sliced["snet"], whole["snet"]) and close(sliced["pnet"], whole["pnet"])
     with pytest.raises(ValueError, match="vnet_images"):
         make_module("coarse", "training.coarse.module.vnet_images=0")
+    # a count over all ranks: 3 images on 2 ranks is an error that names this key, not the batch size
+    module = make_module("coarse", "training.coarse.module.vnet_images=3")
+    module._trainer = SimpleNamespace(world_size=2)
+    with pytest.raises(ValueError, match=r"training.coarse.module.vnet_images=3 .* not divisible by the 2 ranks"):
+        module.training_step(batch, 0)
