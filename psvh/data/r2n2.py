@@ -38,6 +38,17 @@ median 88 px (66 / 111). Training crops the 137² rendering to its centred 128²
 spans 88 px of the 128² network input; ``tests/predict/test_autocrop.py`` re-measures it where the real
 renderings are present."""
 
+R2N2_CENTRE_OFFSET = (0.0, -0.06)
+"""Where an R2N2 view's centre lies from its object's box centre, ``(x right, y down)`` in units of the box's
+longer side: the camera looks at the bounding-box centre from 25–30° above, and perspective stretches the
+box further below that point than above it, so the object sits low in the frame. The nets learn this
+convention (V-Net reads a shifted picture as a shifted shape), so a crop around a found box keeps it
+(:func:`psvh.predict.autocrop.margin_squares`). Measured on the renderings (the point is the centre of the
+centred 128² crop; medians of x, y): the 168 views of ``../shared/data/r2n2_real``: (−0.005, −0.046); the
+6,912 views of the training split of the default generated tree (288 models, seed 0): (−0.005, −0.069); the
+value is y rounded between the two. On the crop benchmark with the pasted boxes given by an oracle, centring
+the square on the box gives 0.85 of the reference and keeping this offset 0.93."""
+
 R2N2_FILL = R2N2_OBJECT_SIDE / 128
 """Fraction (0.6875) of the 128² input's side that the object's longer side spans in training: the square crop
 around an object box of longer side L has side ``ceil(L / R2N2_FILL)`` ≈ 1.45·L

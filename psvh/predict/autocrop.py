@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from psvh.data.r2n2 import ALPHA_THRESHOLD, R2N2_FILL
+from psvh.data.r2n2 import ALPHA_THRESHOLD, R2N2_CENTRE_OFFSET, R2N2_FILL
 
 SILHOUETTE_THRESHOLD = 0.5  # S-Net probability above which a pixel is object, for the box
 BRIDGE_PX = 2               # gaps up to 2·BRIDGE_PX input pixels wide do not split a silhouette in two
@@ -125,12 +125,16 @@ def input_to_original(boxes: np.ndarray, squares: np.ndarray, sizes: np.ndarray,
     return np.clip(out, 0, limit)
 
 
-def margin_squares(boxes: np.ndarray, fill: float = R2N2_FILL) -> np.ndarray:
-    """Square crops around object boxes, as large as training's: side ``ceil(L / fill)`` for a box of longer
-    side L, centred on the box (to half a pixel; may extend beyond the image, where it is padded white).
+def margin_squares(boxes: np.ndarray, fill: float = R2N2_FILL,
+                   offset: tuple[float, float] = R2N2_CENTRE_OFFSET) -> np.ndarray:
+    """Square crops around object boxes framed as training frames its views: side ``ceil(L / fill)`` for a box
+    of longer side L, centred at the box's centre plus ``offset · L`` (to half a pixel; may extend beyond the
+    image, where it is padded white).
 
     boxes: (N, 4) int; fill: the fraction of the square's side the box's longer side spans
-    (:data:`R2N2_FILL`). Returns (N, 4) int64 ``[x0, y0, x0 + side, y0 + side]``."""
+    (:data:`R2N2_FILL`); offset: ``(x, y)`` of the square's centre from the box's, in units of L
+    (:data:`~psvh.data.r2n2.R2N2_CENTRE_OFFSET`: R2N2's views are centred a little above their object;
+    ``(0, 0)`` centres the box). Returns (N, 4) int64 ``[x0, y0, x0 + side, y0 + side]``."""
     if not 0.0 < fill <= 1.0:
         raise ValueError(f"fill must be in (0, 1], got {fill}")
     boxes = np.asarray(boxes, np.int64).reshape(-1, 4)
@@ -140,8 +144,8 @@ def margin_squares(boxes: np.ndarray, fill: float = R2N2_FILL) -> np.ndarray:
         raise ValueError(f"empty box in {boxes[empty].tolist()}: expected x0 < x1 and y0 < y1")
     longer = np.maximum(width, height)
     side = np.ceil(longer / fill - 1e-9).astype(np.int64)
-    x0 = (boxes[:, 0] + boxes[:, 2] - side) // 2                               # centres agree to ½ px
-    y0 = (boxes[:, 1] + boxes[:, 3] - side) // 2
+    x0 = np.floor((boxes[:, 0] + boxes[:, 2] - side) / 2 + offset[0] * longer).astype(np.int64)  # to ½ px
+    y0 = np.floor((boxes[:, 1] + boxes[:, 3] - side) / 2 + offset[1] * longer).astype(np.int64)
     return np.stack([x0, y0, x0 + side, y0 + side], axis=1)
 
 

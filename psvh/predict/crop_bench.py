@@ -23,7 +23,15 @@ measured four ways, IoU of V⁺ (V for a coarse checkpoint) at 0.4 against the G
   seen in training), saved as JPEG (quality 95, so no alpha) and reconstructed by the predict path with the
   automatic crop (:func:`psvh.predict.reconstruct.predict_images`, ``crop="auto"``: the object locator trained
   beside the checkpoint, :mod:`psvh.predict.locator`, or ``--locator``; S-Net's window search without one);
-* ``centre_crop``: the same photos with the largest centred square (``--crop centre``), what the crop buys.
+* ``centre_crop``: the same photos with the largest centred square (``--crop centre``), what the crop buys;
+* ``oracle_box``: the same photos cropped around the box where the object was pasted, as the automatic crop
+  crops around the box it finds (:func:`psvh.predict.autocrop.margin_squares`): what a perfect box would give,
+  so that ``oracle_box / pasted_centred`` is what the framing costs and ``auto_crop / oracle_box`` what the
+  found box costs.
+
+``--centre-offset DX DY`` sets where the square around a box (found or oracle) is centred, in units of the
+box's longer side (default :data:`psvh.data.r2n2.R2N2_CENTRE_OFFSET`, as ``python -m psvh.predict`` crops;
+``0 0`` centres the box).
 
 The photos are deterministic per ``--seed``. ``DIR/crop_bench.json`` holds the four means, ``ratio`` =
 auto_crop / pasted_centred (the headline), ``ratio_white`` = auto_crop / centred (which also counts the
@@ -50,14 +58,15 @@ from PIL import Image
 from psvh.io import atomic_write_text
 from psvh.precision import cpu_name
 from psvh.predict.autocrop import box_iou, margin_squares
-from psvh.predict.images import Prepared
+from psvh.data.r2n2 import R2N2_CENTRE_OFFSET
+from psvh.predict.images import Prepared, prepare, read_photo
 from psvh.data.scenes import cover
 from psvh.predict.paste import paste_centred, paste_view
 from psvh.predict.writers import Writer
 
 THRESHOLD = 0.4
 RESULT_NAME = "crop_bench.json"
-WAYS = ("centred", "pasted_centred", "auto_crop", "centre_crop")
+WAYS = ("centred", "pasted_centred", "auto_crop", "centre_crop", "oracle_box")
 
 
 def spread(total: int, n: int) -> np.ndarray:
@@ -112,6 +121,7 @@ def summarise(rows: list[dict]) -> dict:
             **{f"iou_{way}": means[way] for way in WAYS},
             "ratio": means["auto_crop"] / means["pasted_centred"] if means["pasted_centred"] else None,
             "ratio_white": means["auto_crop"] / means["centred"] if means["centred"] else None,
+            "ratio_oracle_box": means["oracle_box"] / means["pasted_centred"] if means["pasted_centred"] else None,
             "per_category": _per_category(rows), "crop_methods": methods,
             "box_iou_mean": _mean(r["box_iou"] for r in rows), "within_4px": _mean(float(r["within_4px"]) for r in rows),
             "area_fraction_mean": _mean(r["area_fraction"] for r in rows)}
@@ -127,10 +137,12 @@ def _groups(categories: list[int], heads: int) -> dict[int | None, list[int]]:
 
 def run_crop_bench(ckpt: str | Path, out: str | Path, *, objects: int = 80, views: int = 4,
                    frame: tuple[int, int] = (400, 300), max_area: float = 0.25, seed: int = 0, batch_size: int = 16,
-                   device: str | torch.device = "cpu", locator: str | Path | None = None) -> dict:
+                   device: str | torch.device = "cpu", locator: str | Path | None = None,
+                   centre_offset: tuple[float, float] = R2N2_CENTRE_OFFSET) -> dict:
     """The benchmark of the module docstring on checkpoint ``ckpt``, into folder ``out``; returns (and writes
     to ``out/crop_bench.json``) the summary. ``frame``: (W, H) of the photos in pixels. ``locator``: the object
-    locator's ``final.ckpt`` the automatic crop uses (:mod:`psvh.predict.locator`); None: S-Net's window search."""
+    locator's ``final.ckpt`` the automatic crop uses (:mod:`psvh.predict.locator`); None: S-Net's window search.
+    ``centre_offset``: where the square around a box is centred (:func:`psvh.predict.autocrop.margin_squares`)."""
     from psvh.data.backgrounds import load_backgrounds
     from psvh.model import load_model
     from psvh.pipeline import evaluation_datamodule, prepared_datamodule
@@ -180,6 +192,13 @@ def run_crop_bench(ckpt: str | Path, out: str | Path, *, objects: int = 80, view
                                  category=category, device=device)
             for n, pred in zip(chunk, preds):
                 rows[n]["iou_centred"] = _iou(pred.probs, voxels[n])
+            oracle = [prepare(read_photo(paths[n]), tuple(int(v) for v in square), None) for n, square in
+                      zip(chunk, margin_squares(np.array([rows[n]["pasted_box"] for n in chunk]),
+                                                offset=centre_offset))]
+            preds = predict_step(model, oracle, [paths[n] for n in chunk], hull=hull, refine=refine,
+                                 category=category, device=device)
+            for n, pred in zip(chunk, preds):
+                rows[n]["iou_oracle_box"] = _iou(pred.probs, voxels[n])
     seconds: dict[str, float] = {}                                   # wall time of each predict_images way
     quiet = logging.getLogger("psvh.predict.reconstruct")
     level = quiet.level
@@ -192,7 +211,8 @@ def run_crop_bench(ckpt: str | Path, out: str | Path, *, objects: int = 80, view
                 collector = Collector()
                 predict_images([files[n] for n in members], model, out / "predict", hull=hull, refine=refine,
                                crop=crop, batch_size=batch_size, threshold=THRESHOLD, category=category,
-                               device=device, progress=False, writers=[collector], locator=locator_net)
+                               device=device, progress=False, writers=[collector], locator=locator_net,
+                               centre_offset=centre_offset)
                 for n in members:
                     seen = collector.seen[rows[n]["name"]]
                     rows[n][f"iou_{way}"] = _iou(seen["probs"], voxels[n])
@@ -205,7 +225,8 @@ def run_crop_bench(ckpt: str | Path, out: str | Path, *, objects: int = 80, view
     summary = {"checkpoint": str(ckpt), "stage": stage, "ablation": str(cfg.ablation.name), "hull": hull,
                "refined": refine, "data_root": str(data.root), "test_split": data.test_split,
                "test_background": data.test_background, "frame": [width, height], "max_area": max_area,
-               "seed": seed, "threshold": THRESHOLD, "locator": None if locator is None else str(locator), **summarise(rows), "cpu": cpu_name(), "device": str(device),
+               "seed": seed, "threshold": THRESHOLD, "locator": None if locator is None else str(locator),
+               "centre_offset": [float(v) for v in centre_offset], **summarise(rows), "cpu": cpu_name(), "device": str(device),
                "torch": torch.__version__, "seconds": round(time.perf_counter() - started, 1),
                # what the automatic crop's search adds per photo: the same photos' predict path with the centred square
                "search_seconds_per_photo": round((seconds["auto_crop"] - seconds["centre_crop"]) / len(rows), 4),
@@ -227,6 +248,8 @@ def format_table(s: dict) -> str:
         f"  centred at R2N2 scale on the same background  {f(s['iou_pasted_centred'])}   (the reference)",
         f"  pasted, auto crop                             {f(s['iou_auto_crop'])}   ratio {f(s['ratio'])}",
         f"  pasted, centred square                        {f(s['iou_centre_crop'])}",
+        f"  pasted, cropped around the pasted box (oracle) {f(s['iou_oracle_box'])}   ratio "
+        f"{f(s['ratio_oracle_box'])}   (square centre offset {s['centre_offset']} of the box's longer side)",
         f"  centred on the test background, as evaluated  {f(s['iou_centred'])}   auto crop ratio "
         f"{f(s['ratio_white'])}",
         f"  auto crop: {methods}; object box IoU {f(s['box_iou_mean'])}, {s['within_4px']:.0%} within 4 px",
@@ -246,6 +269,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--batch-size", type=int, default=16)
     parser.add_argument("--device", default="auto", help="cpu, cuda, ... (default: cuda when available)")
+    parser.add_argument("--centre-offset", type=float, nargs=2, default=R2N2_CENTRE_OFFSET, metavar=("DX", "DY"),
+                        help="centre of the square around a box from the box's, in units of its longer side "
+                        f"(default R2N2's {R2N2_CENTRE_OFFSET}; 0 0 centres the box)")
     parser.add_argument("--locator", metavar="PATH", help="object locator for the automatic crop (default: the one "
                         "trained beside the checkpoint, if any, else S-Net's window search; none: the search)")
     args = parser.parse_args(argv)
@@ -273,7 +299,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         summary = run_crop_bench(ckpt, out, objects=args.objects, views=args.views, frame=tuple(args.frame),
                                  max_area=args.max_area, seed=args.seed, batch_size=args.batch_size, device=device,
-                                 locator=locator)
+                                 locator=locator, centre_offset=tuple(args.centre_offset))
     except CheckpointError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

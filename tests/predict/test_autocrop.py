@@ -15,7 +15,7 @@ import torch
 from PIL import Image
 from torch import nn
 
-from psvh.data.r2n2 import ALPHA_THRESHOLD, R2N2_FILL, R2N2_OBJECT_SIDE
+from psvh.data.r2n2 import ALPHA_THRESHOLD, R2N2_CENTRE_OFFSET, R2N2_FILL, R2N2_OBJECT_SIDE
 from psvh.predict.autocrop import (alpha_box, box_iou, input_to_original, largest_component_mask, margin_squares,
                                    mask_boxes, object_sides, padded_square)
 from psvh.predict.images import read_photo
@@ -66,9 +66,14 @@ def test_mask_boxes_match_a_loop():
 
 
 def test_margin_square_by_hand():
-    """Box 60 × 80: side ceil(80 / 0.6875) = 117, centred on (60, 80): x0 = (30 + 90 − 117) // 2 = 1."""
-    np.testing.assert_array_equal(margin_squares(np.array([[30, 40, 90, 120], [0, 0, 88, 10]])),
-                                  [[1, 21, 118, 138], [-20, -59, 108, 69]])
+    """Box 60 × 80: side ceil(80 / 0.6875) = 117, centred on (60, 80): x0 = (30 + 90 − 117) // 2 = 1; with
+    R2N2's offset (0, −0.06) of the longer side the centre moves up by 4.8 px: y0 = ⌊21.5 − 4.8⌋ = 16.
+    Box 88 × 10: side 128, y0 = ⌊(0 + 10 − 128)/2 − 5.28⌋ = −65."""
+    boxes = np.array([[30, 40, 90, 120], [0, 0, 88, 10]])
+    np.testing.assert_array_equal(margin_squares(boxes, offset=(0.0, 0.0)), [[1, 21, 118, 138], [-20, -59, 108, 69]])
+    assert R2N2_CENTRE_OFFSET == (0.0, -0.06)
+    np.testing.assert_array_equal(margin_squares(boxes), [[1, 16, 118, 133], [-20, -65, 108, 63]])
+    np.testing.assert_array_equal(margin_squares(boxes, offset=(0.1, 0.0)), [[9, 21, 126, 138], [-12, -59, 116, 69]])
     with pytest.raises(ValueError, match=r"empty box in \[\[5, 5, 5, 9\]\]"):
         margin_squares(np.array([[5, 5, 5, 9]]))
 

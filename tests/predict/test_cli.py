@@ -43,7 +43,7 @@ def test_command_writes_all_files_and_reports_the_bad_one(tmp_path, checkpoint, 
     assert rc == 1
     assert "bad.png" in captured.err and "cannot read image" in captured.err
     assert "wrote 4 of 5" in captured.out and "per image: .obj .glb .ply .binvox" in captured.out
-    assert "cutout: " in captured.out and "crop alpha [1, 21, 118, 138]" in captured.out
+    assert "cutout: " in captured.out and "crop alpha [1, 16, 118, 133]" in captured.out
     for name in ("noise", "cutout", "grey", "noise_2"):
         for suffix in PER_IMAGE:
             assert (out / f"{name}{suffix}").is_file(), f"{name}{suffix} missing"
@@ -67,9 +67,10 @@ def test_command_writes_all_files_and_reports_the_bad_one(tmp_path, checkpoint, 
         with Image.open(out / f"{name}_silhouette.png") as sil:
             assert sil.mode == "L" and sil.size == (128, 128)
     cutout = json.loads((out / "cutout_pose.json").read_text())
-    # alpha box [30, 40, 90, 120]: longer side 80 → a square of ceil(80 / 0.6875) = 117 around its centre
+    # alpha box [30, 40, 90, 120]: longer side 80 → a square of ceil(80 / 0.6875) = 117 around its centre,
+    # 0.06 · 80 = 4.8 px above it (R2N2_CENTRE_OFFSET)
     assert cutout["crop_method"] == "alpha" and cutout["object_box"] == [30, 40, 90, 120]
-    assert cutout["crop_box"] == [1, 21, 118, 138]
+    assert cutout["crop_box"] == [1, 16, 118, 133]
     assert (out / "predictions.rrd").is_file()
     assert not list(out.glob(".*.tmp"))
 

@@ -15,7 +15,7 @@ from psvh.predict.crop_bench import RESULT_NAME, main, spread
 KEYS = {"checkpoint", "stage", "hull", "refined", "data_root", "test_split", "objects", "views", "images", "frame",
         "threshold", "iou_centred", "iou_pasted_centred", "iou_auto_crop", "iou_centre_crop", "ratio", "ratio_white",
         "per_category", "crop_methods", "box_iou_mean", "within_4px", "area_fraction_mean", "cpu", "device", "torch",
-        "seconds", "search_seconds_per_photo", "per_image"}
+        "seconds", "search_seconds_per_photo", "per_image", "iou_oracle_box", "ratio_oracle_box", "centre_offset"}
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +48,8 @@ def test_runs_and_writes_the_figures(tiny_checkpoint, tmp_path, capsys):
     assert KEYS <= set(result)
     assert (result["objects"], result["views"], result["images"]) == (1, 2, 2)      # all the tree has
     assert result["frame"] == [200, 150] and result["threshold"] == 0.4 and result["cpu"]
-    for key in ("iou_centred", "iou_pasted_centred", "iou_auto_crop", "iou_centre_crop"):
+    assert result["centre_offset"] == [0.0, -0.06]
+    for key in ("iou_centred", "iou_pasted_centred", "iou_auto_crop", "iou_centre_crop", "iou_oracle_box"):
         assert 0.0 <= result[key] <= 1.0
     assert set(result["per_category"]) == {"car"} and sum(result["crop_methods"].values()) == 2
     for row in result["per_image"]:
@@ -57,6 +58,33 @@ def test_runs_and_writes_the_figures(tiny_checkpoint, tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "pasted, auto crop" in printed and "the reference" in printed and "ratio" in printed
     assert str(out / RESULT_NAME) in printed
+
+
+def test_the_oracle_way_is_the_automatic_crop_with_the_pasted_box(tiny_checkpoint, tmp_path, monkeypatch):
+    """An automatic crop that finds exactly the pasted box must score exactly the oracle way, per photo, with
+    either centre offset."""
+    import psvh.predict.crop_bench as crop_bench
+    import psvh.predict.reconstruct as reconstruct
+    from psvh.predict.window_search import Found
+
+    pasted = []
+    real_paste = crop_bench.paste_view
+
+    def paste_view(*args, **kwargs):
+        photo, box = real_paste(*args, **kwargs)
+        pasted.append(box)
+        return photo, box
+
+    monkeypatch.setattr(crop_bench, "paste_view", paste_view)
+    monkeypatch.setattr(reconstruct, "search_photo",
+                        lambda model, photo, device: Found(pasted[int(photo.path.name[:4])], None, 1.0, 1))
+    for offset in ((0.0, 0.0), (0.05, -0.1)):
+        pasted.clear()
+        result = crop_bench.run_crop_bench(tiny_checkpoint, tmp_path / str(offset), objects=2, views=2,
+                                           frame=(200, 150), centre_offset=offset)
+        assert result["crop_methods"] == {"silhouette": 2} and result["centre_offset"] == list(offset)
+        for row in result["per_image"]:
+            assert row["object_box"] == row["pasted_box"] and row["iou_auto_crop"] == row["iou_oracle_box"]
 
 
 def test_spread_picks_distinct_evenly_spaced_indices():

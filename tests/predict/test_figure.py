@@ -80,7 +80,7 @@ def test_command_writes_the_grid_and_reuses_the_pipelines_crop(tmp_path, checkpo
 
     rgba = np.zeros((160, 120, 4), np.uint8)
     rgba[40:120, 30:90] = (200, 50, 50, 255)
-    Image.fromarray(rgba).save(tmp_path / "cutout.png")                      # alpha crop [1, 21, 118, 138]
+    Image.fromarray(rgba).save(tmp_path / "cutout.png")                      # alpha crop [1, 16, 118, 133]
     noise = np.random.default_rng(0).integers(0, 255, (64, 96, 3), dtype=np.uint8)
     Image.fromarray(noise).save(tmp_path / "noise.png")                      # centre crop [16, 0, 80, 64]
     out, work = tmp_path / "fig" / "grid.png", tmp_path / "work"
