@@ -46,8 +46,9 @@ convention (V-Net reads a shifted picture as a shifted shape), so a crop around 
 (:func:`psvh.predict.autocrop.margin_squares`). Measured on the renderings (the point is the centre of the
 centred 128² crop; medians of x, y): the 168 views of ``../shared/data/r2n2_real``: (−0.005, −0.046); the
 6,912 views of the training split of the default generated tree (288 models, seed 0): (−0.005, −0.069); the
-value is y rounded between the two. On the crop benchmark with the pasted boxes given by an oracle, centring
-the square on the box gives 0.85 of the reference and keeping this offset 0.93."""
+value is y rounded between the two. On the crop benchmark's oracle boxes (``python -m psvh.predict.crop_bench``,
+the default ``make run`` model; README: Predict) the square centred on the box gives 0.845 of the reference,
+with this offset 0.936."""
 
 R2N2_FILL = R2N2_OBJECT_SIDE / 128
 """Fraction (0.6875) of the 128² input's side that the object's longer side spans in training: the square crop
