@@ -34,6 +34,7 @@ LOCATOR_DIR = "locator"   # beside the model's final.ckpt
 STEPS = 1200
 BATCH_SIZE = 32
 LR = 1e-3
+CANDIDATES = 3      # components of the first look framed and looked at again; the most view-like one is kept
 
 
 def locator_path(model_ckpt: str | Path) -> Path:
@@ -51,11 +52,27 @@ def build_locator(snet_config, state_dict: dict | None = None) -> nn.Module:
     return net
 
 
+def snet_config(name: str):
+    """The ``model/snet`` config group's entry ``name`` (``conf/model/snet/<name>.yaml``); FileNotFoundError
+    listing the entries there when it does not exist."""
+    from omegaconf import OmegaConf
+
+    from psvh.compose import CONF_DIR
+
+    path = CONF_DIR / "model" / "snet" / f"{name}.yaml"
+    if not path.is_file():
+        known = sorted(p.stem for p in path.parent.glob("*.yaml"))
+        raise FileNotFoundError(f"--snet {name}: no {path} (the model/snet entries are {known})")
+    return OmegaConf.load(path)
+
+
 def train_locator(model_ckpt: str | Path, steps: int = STEPS, batch_size: int = BATCH_SIZE, lr: float = LR,
-                  seed: int = 0, out: str | Path | None = None) -> Path:
+                  seed: int = 0, out: str | Path | None = None, snet: str | None = None) -> Path:
     """Train the locator of the model at ``model_ckpt`` (module docstring) for ``steps`` steps of ``batch_size``
     scenes from that model's own training split and training background pool; returns its ``final.ckpt``
-    (reused when present, resumed from ``last.ckpt`` when interrupted)."""
+    (reused when present, resumed from ``last.ckpt`` when interrupted). ``snet``: a ``model/snet`` config entry
+    for the locator's net instead of the model's own S-Net (:func:`snet_config`), trained from a seeded random
+    start where it differs from the model's."""
     import lightning as L
     from hydra.utils import instantiate
     from lightning.pytorch.callbacks import ModelCheckpoint
@@ -79,13 +96,16 @@ def train_locator(model_ckpt: str | Path, steps: int = STEPS, batch_size: int = 
     datamodule.setup("fit")
     views = datamodule.datasets["train"].index.rgba
     backgrounds = load_backgrounds(cfg.data.get("backgrounds_dir"), pool="train")
+    own = OmegaConf.to_container(cfg.model.snet, resolve=True)
+    net_config = own if snet is None else OmegaConf.to_container(snet_config(snet), resolve=True)
+    start = "the model's S-Net" if net_config == own else "random"
     folder.mkdir(parents=True, exist_ok=True)
     settings = {"model_ckpt": str(Path(model_ckpt).resolve()), "steps": int(steps), "batch_size": int(batch_size),
                 "lr": float(lr), "seed": int(seed), "train_views": list(views.shape[:2]),
-                "backgrounds": len(backgrounds), "snet": OmegaConf.to_container(cfg.model.snet, resolve=True)}
+                "backgrounds": len(backgrounds), "snet": net_config, "start": start}
     atomic_write_text(folder / "locator.yaml", OmegaConf.to_yaml(OmegaConf.create(settings)))
     L.seed_everything(seed, workers=True, verbose=False)
-    net = build_locator(cfg.model.snet, model.snet.state_dict())
+    net = build_locator(net_config, model.snet.state_dict() if start != "random" else None)
     module = LocateModule(net, lr=lr, total_steps=steps)
     loader = DataLoader(LocatorScenes(views, backgrounds, seed=seed), batch_size=batch_size, num_workers=0)
     cuda = torch.cuda.is_available()
@@ -130,9 +150,10 @@ def load_locator(path: str | Path, device: str | torch.device = "cpu") -> nn.Mod
     return net.eval().to(device)
 
 
-def locate_photo(net: nn.Module, rgb, device: str | torch.device = "cpu"):
+def locate_photo(net: nn.Module, rgb, device: str | torch.device = "cpu", candidates: int = CANDIDATES):
     """The object box of the PIL RGB image ``rgb`` by the locator ``net`` (module docstring): a
-    :class:`psvh.predict.window_search.Found` (``box`` None where no pixel of the padded photo is above 0.5)."""
+    :class:`psvh.predict.window_search.Found` (``box`` None where no pixel of the padded photo is above 0.5).
+    ``candidates``: how many of the first look's largest components are framed and looked at again."""
     from psvh.predict import window_search
 
     def probabilities(windows: np.ndarray) -> np.ndarray:
@@ -140,7 +161,7 @@ def locate_photo(net: nn.Module, rgb, device: str | torch.device = "cpu"):
             logits = net(window_search.window_images(rgb, windows).to(device))
             return torch.sigmoid(logits.float())[:, 0].cpu().numpy()
 
-    return window_search.search_object_box(*rgb.size, probabilities, scales=())
+    return window_search.search_object_box(*rgb.size, probabilities, scales=(), candidates=candidates)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -150,6 +171,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--batch-size", type=int, default=BATCH_SIZE)
     parser.add_argument("--lr", type=float, default=LR)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--snet", help="a model/snet config entry for the locator's net (default: the model's own "
+                                       "S-Net, started from its weights)")
+    parser.add_argument("--out", type=Path, help="the folder to train into (default: <CKPT dir>/locator)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     from psvh.predict.checkpoint import NO_MODEL, default_checkpoint
@@ -158,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
     if ckpt is None:
         print(NO_MODEL, file=sys.stderr)
         return 1
-    print(train_locator(ckpt, args.steps, args.batch_size, args.lr, args.seed))
+    print(train_locator(ckpt, args.steps, args.batch_size, args.lr, args.seed, args.out, args.snet))
     return 0
 
 

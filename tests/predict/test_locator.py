@@ -12,7 +12,7 @@ import torch
 from PIL import Image
 from torch import nn
 
-from psvh.predict.locator import load_locator, locate_photo, locator_path, train_locator
+from psvh.predict.locator import build_locator, load_locator, locate_photo, locator_path, train_locator
 from psvh.stages.locate import locator_loss
 
 
@@ -83,6 +83,15 @@ def test_train_save_reuse_and_load(tmp_path, tiny_overrides, compose_psvh):
     # initialisation would differ everywhere
     trained = dict(net.named_parameters())
     assert all((p - trained[n]).abs().max() < 0.01 for n, p in model.snet.named_parameters())
+
+    # another net from the model/snet group: its own architecture, from a random start, restored from its settings
+    deep = train_locator(ckpt, steps=1, batch_size=2, out=tmp_path / "deep", snet="cpu_deep")
+    settings = OmegaConf.load(deep.parent / "locator.yaml")
+    assert settings.start == "random" and settings.snet.encoder.stem_channels == 32
+    size = lambda module: sum(p.numel() for p in module.parameters())    # noqa: E731
+    assert size(load_locator(deep)) == size(build_locator(settings.snet)) > size(net)
+    with pytest.raises(FileNotFoundError, match="cpu_deep"):
+        train_locator(ckpt, steps=1, batch_size=2, out=tmp_path / "nope", snet="no_such_net")
 
 
 def test_resolve_locator_given_beside_the_model_or_none(tmp_path):
