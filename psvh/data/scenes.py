@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from PIL import Image
+from PIL import Image, ImageDraw
 from torch.utils.data import IterableDataset, get_worker_info
 
 from psvh.data.backgrounds import procedural_background
@@ -29,6 +29,8 @@ OBJECT_FILLS = (0.12, 0.9)   # the object's longer side ÷ the photo's shorter s
 SECOND_LOOK = 0.5            # share of samples seen through a square around the object (else the padded photo)
 SECOND_LOOK_JITTER = 0.25    # that square's side and centre jitter, as a fraction of its side
 PROCEDURAL = 0.5             # share of samples on a procedural background (psvh.data.backgrounds), else a photo
+DISTRACTORS = 0.5            # share of samples with 1–2 distractors (photo or procedural patches) under the object
+DISTRACTOR_SIDES = (0.5, 1.5)  # a distractor's side ÷ the object's longer side (log-uniform)
 
 
 def object_box(alpha: np.ndarray, threshold: int = ALPHA_THRESHOLD) -> list[int] | None:
@@ -83,6 +85,48 @@ def _clipped(canvas_size: int, left: int, top: int, width: int, height: int):
     return (slice(y0, y1), slice(x0, x1)), (slice(y0 - top, y1 - top), slice(x0 - left, x1 - left))
 
 
+def add_distractor(canvas: np.ndarray, backgrounds: list[np.ndarray], rng: np.random.Generator,
+                   side: float, inside: tuple[slice, slice] | None = None) -> None:
+    """Paint one distractor on ``canvas`` (S, S, 3) float32 in [0, 1], in place: a patch of a random photo of
+    ``backgrounds`` (or, half the time, a procedural texture) cut out by a random polygon or ellipse about
+    ``side`` px across (:data:`DISTRACTOR_SIDES`, aspect up to 1.6:1), at a random place (it may leave the
+    window), painted only within ``inside`` (the (rows, columns) slices of the photo's frame in the window: the
+    white padding around a photo is not part of it) when given. Not the object: a compact thing with a photo's texture and edges, as the people, tools and furniture
+    of real photos are (copy-paste detection training pastes distractors for the same reason: Dwibedi et al.,
+    *Cut, Paste and Learn*, ICCV 2017)."""
+    size = canvas.shape[0]
+    d = side * np.exp(rng.uniform(np.log(DISTRACTOR_SIDES[0]), np.log(DISTRACTOR_SIDES[1])))
+    aspect = np.exp(rng.uniform(-0.47, 0.47))
+    w, h = max(4, round(d * np.sqrt(aspect))), max(4, round(d / np.sqrt(aspect)))
+    shape = Image.new("L", (w, h), 0)
+    if rng.random() < 0.3:
+        ImageDraw.Draw(shape).ellipse([0, 0, w - 1, h - 1], fill=255)
+    else:
+        angles = np.sort(rng.uniform(0, 2 * np.pi, int(rng.integers(5, 12))))
+        radii = rng.uniform(0.35, 1.0, len(angles))
+        points = [((1 + r * np.cos(a)) * (w - 1) / 2, (1 + r * np.sin(a)) * (h - 1) / 2) for a, r in zip(angles, radii)]
+        ImageDraw.Draw(shape).polygon(points, fill=255)
+    if rng.random() < 0.5:
+        photo = backgrounds[int(rng.integers(len(backgrounds)))]
+        ph, pw = photo.shape[:2]
+        cut = max(4, round(min(ph, pw) * rng.uniform(0.2, 1.0)))
+        y, x = int(rng.integers(ph - cut + 1)), int(rng.integers(pw - cut + 1))
+        texture = Image.fromarray(photo[y:y + cut, x:x + cut]).resize((w, h), Image.Resampling.BICUBIC)
+    else:
+        texture = Image.fromarray(procedural_background(max(w, h), rng)[:h, :w])
+    where = _clipped(size, int(rng.integers(-w // 2, size - w // 2 + 1)), int(rng.integers(-h // 2, size - h // 2 + 1)),
+                     w, h)
+    if where is None:
+        return
+    alpha = np.asarray(shape, np.float32)[where[1]][..., None] / 255.0
+    if inside is not None:
+        allowed = np.zeros((size, size, 1), np.float32)
+        allowed[inside] = 1.0
+        alpha = alpha * allowed[where[0]]
+    layer = np.asarray(texture, np.float32)[where[1]] / 255.0
+    canvas[where[0]] = layer * alpha + canvas[where[0]] * (1.0 - alpha)
+
+
 def locator_sample(rgba: np.ndarray, backgrounds: list[np.ndarray], rng: np.random.Generator,
                    size: int = 128) -> tuple[np.ndarray, np.ndarray]:
     """One training pair of the object locator (module docstring) as the locator sees it: the input
@@ -95,7 +139,8 @@ def locator_sample(rgba: np.ndarray, backgrounds: list[np.ndarray], rng: np.rand
     side) and place, wholly inside. The window is, with odds :data:`SECOND_LOOK`, a square around the object
     whose side makes the object span :data:`~psvh.data.r2n2.R2N2_FILL` of it, jittered in side and
     centre by :data:`SECOND_LOOK_JITTER` (the object kept inside), else the whole frame padded to a white
-    square. Rendered at the window's resolution directly (the photo's part under the window bicubic, the object
+    square. With odds :data:`DISTRACTORS`, one or two distractors (:func:`add_distractor`) lie on the background
+    under the object. Rendered at the window's resolution directly (the photo's part under the window bicubic, the object
     Lanczos, white outside the frame), not through a full-size photo: the same picture as ``square_crop`` of
     that photo up to resampling, at a fraction of the cost."""
 
@@ -144,6 +189,9 @@ def locator_sample(rgba: np.ndarray, backgrounds: list[np.ndarray], rng: np.rand
             part = Image.fromarray(photo).resize((cols.stop - cols.start, rows.stop - rows.start),
                                                  Image.Resampling.BICUBIC, box=footprint)
             canvas[rows, cols] = np.asarray(part, np.float32) / 255.0
+    if rng.random() < DISTRACTORS and frame is not None:                    # under the object: it stays whole
+        for _ in range(int(rng.integers(1, 3))):
+            add_distractor(canvas, backgrounds, rng, max(ox1 - ox0, oy1 - oy0) * k, inside=frame[0])
     target = np.zeros((size, size), np.float32)
     sw, sh = max(1, round(sprite_w * k)), max(1, round(sprite_h * k))
     sprite = np.asarray(Image.fromarray(cut).resize((sw, sh), Image.Resampling.LANCZOS), np.float32) / 255.0

@@ -11,9 +11,12 @@ question per pixel of the 128² window: is this the object?
 ``python -m psvh.predict.locator --ckpt MODEL.ckpt [--steps 1200]`` trains it into ``<MODEL dir>/locator/``
 (``final.ckpt`` and ``locator.yaml``, the settings and the model it started from; resumable from
 ``last.ckpt``), where ``python -m psvh.predict --crop auto`` finds it (:func:`locator_path`).
-:func:`locate_photo` is the crop's search with it: one look at the padded photo, the largest connected
-component of ``p > 0.5`` as the object box, then one more look in the square with R2N2's margin around that
-box (:func:`psvh.predict.window_search.search_object_box` with no window grid).
+:func:`locate_photo` is the crop's search with it: one look at the padded photo; the :data:`CANDIDATES` largest
+connected components of ``p > 0.5`` there, each looked at again in the square with R2N2's margin around its
+box, the one whose second silhouette looks most like a training view of one object kept (a background patch
+that looked like an object from afar does not, framed); then one more look in the square around that box
+(:func:`psvh.predict.window_search.search_object_box` with no window grid). ``--snet NAME`` trains another
+net of the ``model/snet`` config group (e.g. ``cpu_deep``) from a seeded random start instead.
 """
 
 from __future__ import annotations

@@ -42,26 +42,28 @@ def test_paste_sprite_puts_the_scaled_object_where_its_fractions_say(fx, fy):
     assert (photo[~mask] == 60).all()
 
 
-def test_locator_sample_target_is_the_object_and_the_object_is_inside(monkeypatch):
+@pytest.mark.parametrize("distractors", [0.0, 1.0])
+@pytest.mark.parametrize("second_look", [0.0, 1.0])
+def test_locator_sample_target_is_the_object_and_the_object_is_inside(monkeypatch, distractors, second_look):
+    """Through either window, with or without distractors (they lie under the object, so it stays whole, and are
+    not in the target): the target is the red object; the second look frames it at about R2N2's scale."""
+    monkeypatch.setattr(scenes, "DISTRACTORS", distractors)
+    monkeypatch.setattr(scenes, "SECOND_LOOK", second_look)
     backgrounds = [np.full((200, 260, 3), (20, 60, 200), np.uint8)]   # blue photos: the object is the red
     rng = np.random.default_rng(0)
-    seen = {"padded": 0, "second": 0}
-    for _ in range(40):
+    for _ in range(20):
         image, target = locator_sample(red_view(), backgrounds, rng)
         assert image.shape == (128, 128, 3) and target.shape == (128, 128) and set(np.unique(target)) <= {0.0, 1.0}
         red = is_red(image)
         assert (red & (target == 0)).sum() <= 0.1 * max(1, target.sum())  # resampling edges only
         assert (target == 1).sum() > 0 and (red[target == 1]).mean() > 0.8
-        white = (image > 245).all(axis=2)
-        if white.any():                                               # the padding of the whole frame
-            seen["padded"] += 1
-        else:
-            seen["second"] += 1
-            ys, xs = np.nonzero(target)
-            longer = max(xs.max() - xs.min() + 1, ys.max() - ys.min() + 1)
+        ys, xs = np.nonzero(target)
+        longer = max(xs.max() - xs.min() + 1, ys.max() - ys.min() + 1)
+        if second_look:
             jitter = np.exp(scenes.SECOND_LOOK_JITTER)
             assert R2N2_FILL * 128 / jitter - 3 <= longer <= R2N2_FILL * 128 * jitter + 3
-    assert seen["padded"] > 5 and seen["second"] > 5
+        else:   # the whole frame in the square: the object's side is a fill of the frame's shorter side
+            assert 128 * scenes.ASPECTS[0] * scenes.OBJECT_FILLS[0] - 3 <= longer <= 128 * scenes.OBJECT_FILLS[1] + 3
 
 
 def test_scenes_are_deterministic_per_seed_and_skip_empty_views():
@@ -78,3 +80,22 @@ def test_scenes_are_deterministic_per_seed_and_skip_empty_views():
     assert not other["image"].equal(first[0]["image"])
     with pytest.raises(ValueError, match="RGBA"):
         LocatorScenes(views[..., :3], backgrounds)
+
+
+def test_distractor_is_one_compact_patch_of_about_the_given_side():
+    green = [np.full((90, 120, 3), (20, 200, 40), np.uint8)]
+    side, painted = 40, 0
+    for seed in range(30):
+        canvas = np.ones((128, 128, 3), np.float32)
+        scenes.add_distractor(canvas, green, np.random.default_rng(seed), side)
+        changed = (canvas < 0.999).any(axis=2)
+        if not changed.any():
+            continue
+        painted += 1
+        ys, xs = np.nonzero(changed)
+        longest = side * scenes.DISTRACTOR_SIDES[1] * np.sqrt(1.6) + 2       # the largest side at the widest aspect
+        assert xs.max() - xs.min() < longest and ys.max() - ys.min() < longest
+        again = np.ones((128, 128, 3), np.float32)
+        scenes.add_distractor(again, green, np.random.default_rng(seed), side)
+        np.testing.assert_array_equal(again, canvas)                           # a function of the rng's state
+    assert painted >= 20                                                       # most land at least partly inside
