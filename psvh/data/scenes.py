@@ -113,7 +113,7 @@ def add_distractor(canvas: np.ndarray, backgrounds: list[np.ndarray], rng: np.ra
         y, x = int(rng.integers(ph - cut + 1)), int(rng.integers(pw - cut + 1))
         texture = Image.fromarray(photo[y:y + cut, x:x + cut]).resize((w, h), Image.Resampling.BICUBIC)
     else:
-        texture = Image.fromarray(procedural_background(max(w, h), rng)[:h, :w])
+        texture = Image.fromarray(procedural_background(max(w, h, 16), rng)[:h, :w])   # its textures need 16 px
     where = _clipped(size, int(rng.integers(-w // 2, size - w // 2 + 1)), int(rng.integers(-h // 2, size - h // 2 + 1)),
                      w, h)
     if where is None:

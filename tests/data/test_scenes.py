@@ -99,3 +99,5 @@ def test_distractor_is_one_compact_patch_of_about_the_given_side():
         scenes.add_distractor(again, green, np.random.default_rng(seed), side)
         np.testing.assert_array_equal(again, canvas)                           # a function of the rng's state
     assert painted >= 20                                                       # most land at least partly inside
+    for seed in range(40):                                                     # a tiny object's: 2–6 px
+        scenes.add_distractor(np.ones((128, 128, 3), np.float32), green, np.random.default_rng(seed), 4)
