@@ -70,25 +70,19 @@ def alpha_box(alpha: np.ndarray | None, threshold: int = ALPHA_THRESHOLD) -> lis
     return boxes[0].tolist()
 
 
-def component_masks(mask: np.ndarray, count: int, bridge: int = BRIDGE_PX) -> list[np.ndarray]:
-    """The pixels of ``mask`` (H, W) bool in each of its ``count`` largest 8-connected components, largest
-    first: a list of at most ``count`` (H, W) bool masks (empty for an empty mask). Pieces closer than
-    ``2·bridge`` pixels are joined first (a dilation by ``bridge`` before labelling: thin legs or handles that
-    thresholding cut off stay with the object); a component's size is its number of ``mask`` pixels, ties go
-    to the first in raster order."""
+def largest_component_mask(mask: np.ndarray, bridge: int = BRIDGE_PX) -> np.ndarray:
+    """(H, W) bool: the pixels of ``mask`` (H, W) bool in its largest 8-connected component, after pieces
+    closer than ``2·bridge`` pixels are joined (a dilation by ``bridge`` before labelling: thin legs or handles
+    that thresholding cut off stay with the object). The component with most ``mask`` pixels wins; ties go to
+    the first in raster order. An empty mask gives an empty one."""
     mask = np.asarray(mask, dtype=bool)
     joined = ndimage.binary_dilation(mask, iterations=bridge) if bridge > 0 else mask
-    labels, total = ndimage.label(joined, structure=np.ones((3, 3), bool))
-    sizes = np.bincount(labels[mask], minlength=total + 1)[1:]
-    order = np.argsort(-sizes, kind="stable")[:count]
-    return [mask & (labels == int(k) + 1) for k in order if sizes[k] > 0]
-
-
-def largest_component_mask(mask: np.ndarray, bridge: int = BRIDGE_PX) -> np.ndarray:
-    """(H, W) bool: the pixels of ``mask`` (H, W) bool in its largest component (:func:`component_masks`); an
-    empty mask gives an empty one."""
-    kept = component_masks(mask, 1, bridge)
-    return kept[0] if kept else np.zeros(np.shape(mask), bool)
+    labels, count = ndimage.label(joined, structure=np.ones((3, 3), bool))
+    if count == 0:
+        return np.zeros_like(mask)
+    sizes = np.bincount(labels[mask], minlength=count + 1)
+    sizes[0] = 0
+    return mask & (labels == int(sizes.argmax()))
 
 
 def silhouette_boxes(silhouettes: np.ndarray, threshold: float = SILHOUETTE_THRESHOLD,

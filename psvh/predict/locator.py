@@ -2,21 +2,24 @@
 
 S-Net learns silhouettes of objects framed as R2N2 frames them, on white or on the training photos; in a photo
 where the object covers a tenth of the frame, off-centre, its silhouette is unreliable (README: Predict). The
-locator is a second net of S-Net's shape (the model's own ``model.snet`` config, started from its trained
-weights) finetuned on photos built for the purpose (:mod:`psvh.data.scenes`): a training-split rendering pasted
-at a random scale and place on a training-pool background photo, seen through the windows the crop uses — the
+locator is a second net of S-Net's shape (by default a larger one than the model's, below) trained on photos
+built for the purpose (:mod:`psvh.data.scenes`): a training-split rendering pasted at a random scale and place on
+a training-pool background photo or a procedural one, over distractors half the time (patches of photo or
+texture that are not the object), seen through the windows the crop uses — the
 whole photo padded to a white square, and a square around the object at about R2N2's scale. It answers one
 question per pixel of the 128² window: is this the object?
 
 ``python -m psvh.predict.locator --ckpt MODEL.ckpt [--steps 1200]`` trains it into ``<MODEL dir>/locator/``
 (``final.ckpt`` and ``locator.yaml``, the settings and the model it started from; resumable from
 ``last.ckpt``), where ``python -m psvh.predict --crop auto`` finds it (:func:`locator_path`).
-:func:`locate_photo` is the crop's search with it: one look at the padded photo; the :data:`CANDIDATES` largest
-connected components of ``p > 0.5`` there, each looked at again in the square with R2N2's margin around its
-box, the one whose second silhouette looks most like a training view of one object kept (a background patch
-that looked like an object from afar does not, framed); then one more look in the square around that box
-(:func:`psvh.predict.window_search.search_object_box` with no window grid). ``--snet NAME`` trains another
-net of the ``model/snet`` config group (e.g. ``cpu_deep``) from a seeded random start instead.
+:func:`locate_photo` is the crop's search with it: one look at the padded photo, the largest connected
+component of ``p > 0.5`` as the object box, then one more look in the square with R2N2's margin around that
+box (:func:`psvh.predict.window_search.search_object_box` with no window grid).
+
+The locator's net is, by default, not the model's S-Net but a larger one of the ``model/snet`` config group,
+:data:`SNET` (``cpu_deep``: 4× the parameters, 8× the FLOPs, from a seeded random start), because on the crop
+benchmark it finds the object far more often (README: crop benchmark); ``--snet model`` starts from the model's
+own S-Net and its weights instead, ``--snet NAME`` takes another entry of the group.
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ LOCATOR_DIR = "locator"   # beside the model's final.ckpt
 STEPS = 1200
 BATCH_SIZE = 32
 LR = 1e-3
-CANDIDATES = 3      # components of the first look framed and looked at again; the most view-like one is kept
+SNET = "cpu_deep"   # the locator's net: a model/snet config entry, or "model" for the model's own S-Net
 
 
 def locator_path(model_ckpt: str | Path) -> Path:
@@ -70,12 +73,12 @@ def snet_config(name: str):
 
 
 def train_locator(model_ckpt: str | Path, steps: int = STEPS, batch_size: int = BATCH_SIZE, lr: float = LR,
-                  seed: int = 0, out: str | Path | None = None, snet: str | None = None) -> Path:
+                  seed: int = 0, out: str | Path | None = None, snet: str = SNET) -> Path:
     """Train the locator of the model at ``model_ckpt`` (module docstring) for ``steps`` steps of ``batch_size``
     scenes from that model's own training split and training background pool; returns its ``final.ckpt``
-    (reused when present, resumed from ``last.ckpt`` when interrupted). ``snet``: a ``model/snet`` config entry
-    for the locator's net instead of the model's own S-Net (:func:`snet_config`), trained from a seeded random
-    start where it differs from the model's."""
+    (reused when present, resumed from ``last.ckpt`` when interrupted). ``snet``: the locator's net, a
+    ``model/snet`` config entry (:func:`snet_config`) trained from a seeded random start where it differs from the
+    model's own S-Net, or ``"model"``: the model's S-Net, started from its weights."""
     import lightning as L
     from hydra.utils import instantiate
     from lightning.pytorch.callbacks import ModelCheckpoint
@@ -100,7 +103,7 @@ def train_locator(model_ckpt: str | Path, steps: int = STEPS, batch_size: int = 
     views = datamodule.datasets["train"].index.rgba
     backgrounds = load_backgrounds(cfg.data.get("backgrounds_dir"), pool="train")
     own = OmegaConf.to_container(cfg.model.snet, resolve=True)
-    net_config = own if snet is None else OmegaConf.to_container(snet_config(snet), resolve=True)
+    net_config = own if snet == "model" else OmegaConf.to_container(snet_config(snet), resolve=True)
     start = "the model's S-Net" if net_config == own else "random"
     folder.mkdir(parents=True, exist_ok=True)
     settings = {"model_ckpt": str(Path(model_ckpt).resolve()), "steps": int(steps), "batch_size": int(batch_size),
@@ -153,10 +156,9 @@ def load_locator(path: str | Path, device: str | torch.device = "cpu") -> nn.Mod
     return net.eval().to(device)
 
 
-def locate_photo(net: nn.Module, rgb, device: str | torch.device = "cpu", candidates: int = CANDIDATES):
+def locate_photo(net: nn.Module, rgb, device: str | torch.device = "cpu"):
     """The object box of the PIL RGB image ``rgb`` by the locator ``net`` (module docstring): a
-    :class:`psvh.predict.window_search.Found` (``box`` None where no pixel of the padded photo is above 0.5).
-    ``candidates``: how many of the first look's largest components are framed and looked at again."""
+    :class:`psvh.predict.window_search.Found` (``box`` None where no pixel of the padded photo is above 0.5)."""
     from psvh.predict import window_search
 
     def probabilities(windows: np.ndarray) -> np.ndarray:
@@ -164,7 +166,7 @@ def locate_photo(net: nn.Module, rgb, device: str | torch.device = "cpu", candid
             logits = net(window_search.window_images(rgb, windows).to(device))
             return torch.sigmoid(logits.float())[:, 0].cpu().numpy()
 
-    return window_search.search_object_box(*rgb.size, probabilities, scales=(), candidates=candidates)
+    return window_search.search_object_box(*rgb.size, probabilities, scales=())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -174,8 +176,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--batch-size", type=int, default=BATCH_SIZE)
     parser.add_argument("--lr", type=float, default=LR)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--snet", help="a model/snet config entry for the locator's net (default: the model's own "
-                                       "S-Net, started from its weights)")
+    parser.add_argument("--snet", default=SNET, help="the locator's net: a model/snet config entry (default "
+                                                     f"{SNET}), or 'model': the model's own S-Net and its weights")
     parser.add_argument("--out", type=Path, help="the folder to train into (default: <CKPT dir>/locator)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")

@@ -31,8 +31,8 @@ import torch
 from PIL import Image
 
 from psvh.data.r2n2 import R2N2_FILL
-from psvh.predict.autocrop import (SILHOUETTE_THRESHOLD, component_masks, input_to_original, margin_squares,
-                                   mask_boxes, padded_square, silhouette_boxes)
+from psvh.predict.autocrop import (SILHOUETTE_THRESHOLD, padded_square, input_to_original,
+                                   margin_squares, silhouette_boxes)
 from psvh.predict.images import square_crop
 
 SCALES = (1.0, 0.7, 0.5, 0.35)  # window sides, as fractions of min(W, H), besides the padded full square
@@ -121,44 +121,29 @@ class Found:
 
 def search_object_box(width: int, height: int, silhouettes_of: Callable[[np.ndarray], np.ndarray], *,
                       scales: Sequence[float] = SCALES, stride: float = STRIDE,
-                      refine: int = REFINE_PASSES, candidates: int = 1) -> Found:
+                      refine: int = REFINE_PASSES) -> Found:
     """The object box of a ``width`` × ``height`` image, by the search of the module docstring.
 
     silhouettes_of: windows (M, 4) int64 in original pixels → (M, S, S) silhouette probabilities of those
-    windows resized to the S² input (S-Net on :func:`window_images`). In the best window, the boxes of the
-    ``candidates`` largest connected components of its silhouette are mapped back to original pixels
-    (:func:`~psvh.predict.autocrop.input_to_original`); with more than one, each is looked at again in the square
-    with R2N2's margin around it and the one whose second silhouette scores best (:func:`window_scores`: a
-    training-like view of one object) is kept, with the box found there. Then, ``refine`` times, the square around
-    the box is looked at and its box (largest component) replaces it where one is found."""
+    windows resized to the S² input (S-Net on :func:`window_images`). The best window's box is mapped back to
+    original pixels (:func:`~psvh.predict.autocrop.input_to_original`); then, ``refine`` times, the square with
+    R2N2's margin around it is looked at and its box (largest component) replaces it where one is found."""
     windows = search_windows(width, height, scales, stride)
     silhouettes = np.asarray(silhouettes_of(windows))
-    scores, _, _ = window_scores(silhouettes)
+    scores, boxes, _ = window_scores(silhouettes)
     best = int(scores.argmax())
     if scores[best] <= 0.0:
         return Found(None, None, 0.0, len(windows))
     size, side = np.array([[width, height]]), silhouettes.shape[-1]
-    components = component_masks(silhouettes[best] > SILHOUETTE_THRESHOLD, max(1, candidates))
-    boxes = input_to_original(mask_boxes(np.stack(components))[0], np.repeat(windows[best:best + 1],
-                                                                               len(components), 0), size, side)
-    boxes = boxes[(boxes[:, 2:] > boxes[:, :2]).all(axis=1)]        # those wholly in the padding: not in the image
-    if not len(boxes):
+    box = input_to_original(boxes[best:best + 1], windows[best:best + 1], size, side)
+    if not (box[0, 2:] > box[0, :2]).all():                    # all of it in the padding: nothing in the image
         return Found(None, windows[best].tolist(), float(scores[best]), len(windows))
     looked = len(windows)
-    box = boxes[:1]
-    if len(boxes) > 1:   # which candidate is the object: the one that looks most like a view of one when framed
-        squares = margin_squares(boxes)
-        second = np.asarray(silhouettes_of(squares))
-        looked += len(squares)
-        verdicts, inner, found = window_scores(second)
-        pick = int(verdicts.argmax())
-        again = input_to_original(inner[pick:pick + 1], squares[pick:pick + 1], size, side)
-        box = again if found[pick] and (again[0, 2:] > again[0, :2]).all() else boxes[pick:pick + 1]
     for _ in range(refine):
         square = margin_squares(box)
-        inner, found = silhouette_boxes(np.asarray(silhouettes_of(square)))
+        boxes, found = silhouette_boxes(np.asarray(silhouettes_of(square)))
         looked += 1
-        again = input_to_original(inner, square, size, side)
+        again = input_to_original(boxes, square, size, side)
         if not found[0] or not (again[0, 2:] > again[0, :2]).all():
             break
         box = again

@@ -71,12 +71,12 @@ def test_train_save_reuse_and_load(tmp_path, tiny_overrides, compose_psvh):
     ckpt.parent.mkdir()
     torch.save({"state_dict": {f"model.{k}": v for k, v in model.state_dict().items()},
                 "psvh": {"stage": "finetune", "config": OmegaConf.to_container(cfg, resolve=True)}}, ckpt)
-    final = train_locator(ckpt, steps=2, batch_size=2)
+    final = train_locator(ckpt, steps=2, batch_size=2, snet="model")
     assert final == locator_path(ckpt) == tmp_path / "finetune-x" / "locator" / "final.ckpt"
     settings = OmegaConf.load(final.parent / "locator.yaml")
-    assert settings.steps == 2 and settings.model_ckpt == str(ckpt.resolve()) and settings.train_views[0] == 2
+    assert settings.steps == 2 and settings.start == "the model's S-Net" and settings.model_ckpt == str(ckpt.resolve()) and settings.train_views[0] == 2
     mtime = final.stat().st_mtime_ns
-    assert train_locator(ckpt, steps=2, batch_size=2) == final and final.stat().st_mtime_ns == mtime  # reused
+    assert train_locator(ckpt, steps=2, batch_size=2, snet="model") == final and final.stat().st_mtime_ns == mtime  # reused
     net = load_locator(final)
     assert not net.training and net(torch.rand(1, 3, 128, 128)).shape == (1, 1, 128, 128)
     # started from the model's S-Net: 2 Adam steps at lr 1e-3 move no weight by more than ~2e-3, where a fresh
@@ -84,8 +84,9 @@ def test_train_save_reuse_and_load(tmp_path, tiny_overrides, compose_psvh):
     trained = dict(net.named_parameters())
     assert all((p - trained[n]).abs().max() < 0.01 for n, p in model.snet.named_parameters())
 
-    # another net from the model/snet group: its own architecture, from a random start, restored from its settings
-    deep = train_locator(ckpt, steps=1, batch_size=2, out=tmp_path / "deep", snet="cpu_deep")
+    # the default net, from the model/snet group: its own architecture, from a random start, restored from its
+    # settings
+    deep = train_locator(ckpt, steps=1, batch_size=2, out=tmp_path / "deep")
     settings = OmegaConf.load(deep.parent / "locator.yaml")
     assert settings.start == "random" and settings.snet.encoder.stem_channels == 32
     size = lambda module: sum(p.numel() for p in module.parameters())    # noqa: E731

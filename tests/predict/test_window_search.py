@@ -129,28 +129,6 @@ def test_search_looks_again_in_the_margin_square(oracle_silhouettes):
     assert np.abs(np.array(found.box) - [300, 200, 370, 260]).max() <= 1
 
 
-def test_candidates_keep_the_component_that_looks_like_an_object():
-    """A diffuse blob (p = 0.6, larger) and the object (p = 1) in the first look: the largest component is the
-    blob, but framed and looked at again the object's silhouette is the confident one, so with two candidates
-    its box wins; the looks are the padded photo, both margin squares in one batch, then the refinement."""
-    probability = np.zeros((300, 400), np.float32)
-    probability[20:160, 20:200] = 0.6                                # the blob, 180 × 140
-    probability[190:260, 290:370] = 1.0                              # the object, 80 × 70
-    image = Image.fromarray(np.repeat(np.round(255 * (1 - probability)).astype(np.uint8)[..., None], 3, axis=2))
-    looked = []
-
-    def silhouettes_of(windows):
-        looked.append(len(windows))
-        return np.clip(1.0 - window_images(image, windows)[:, 0].numpy(), 0.0, 1.0)
-
-    blob = search_object_box(400, 300, silhouettes_of, scales=(), candidates=1)
-    assert np.abs(np.array(blob.box) - [20, 20, 200, 160]).max() <= 2
-    looked.clear()
-    found = search_object_box(400, 300, silhouettes_of, scales=(), candidates=2)
-    assert np.abs(np.array(found.box) - [290, 190, 370, 260]).max() <= 1
-    assert looked == [1, 2, 1] and found.windows == 4
-
-
 def test_search_finds_nothing_in_a_blank_image():
     found = search_object_box(400, 300, lambda windows: np.zeros((len(windows), 128, 128), np.float32))
     assert found.box is None and found.window is None and found.score == 0.0
