@@ -91,9 +91,9 @@ def add_distractor(canvas: np.ndarray, backgrounds: list[np.ndarray], rng: np.ra
     ``backgrounds`` (or, half the time, a procedural texture) cut out by a random polygon or ellipse about
     ``side`` px across (:data:`DISTRACTOR_SIDES`, aspect up to 1.6:1), at a random place (it may leave the
     window), painted only within ``inside`` (the (rows, columns) slices of the photo's frame in the window: the
-    white padding around a photo is not part of it) when given. Not the object: a compact thing with a photo's texture and edges, as the people, tools and furniture
-    of real photos are (copy-paste detection training pastes distractors for the same reason: Dwibedi et al.,
-    *Cut, Paste and Learn*, ICCV 2017)."""
+    white padding around a photo is not part of it) when given. Not the object: a compact thing with a photo's
+    texture and edges, as the people, tools and furniture of real photos are (copy-paste detection training
+    pastes distractors for the same reason: Dwibedi et al., *Cut, Paste and Learn*, ICCV 2017)."""
     size = canvas.shape[0]
     d = side * np.exp(rng.uniform(np.log(DISTRACTOR_SIDES[0]), np.log(DISTRACTOR_SIDES[1])))
     aspect = np.exp(rng.uniform(-0.47, 0.47))
@@ -135,14 +135,14 @@ def locator_sample(rgba: np.ndarray, backgrounds: list[np.ndarray], rng: np.rand
     The photo is a random frame (:data:`FRAME_SIDES`, :data:`ASPECTS`) on a random background — a photo of
     ``backgrounds`` scaled to cover it (mirrored half the time), or with odds :data:`PROCEDURAL` a procedural one
     (gradients, noise, textures, clutter: the training pool of a dozen photos is too few to learn "the object is
-    not the background" from) — with ``rgba``'s object at a random scale (:data:`OBJECT_FILLS`, its longer side ÷ the frame's shorter
-    side) and place, wholly inside. The window is, with odds :data:`SECOND_LOOK`, a square around the object
+    not the background" from) — with ``rgba``'s object at a random scale (:data:`OBJECT_FILLS`, its longer
+    side ÷ the frame's shorter side) and place, wholly inside. The window is, with odds :data:`SECOND_LOOK`, a square around the object
     whose side makes the object span :data:`~psvh.data.r2n2.R2N2_FILL` of it, jittered in side and
     centre by :data:`SECOND_LOOK_JITTER` (the object kept inside), else the whole frame padded to a white
     square. With odds :data:`DISTRACTORS`, one or two distractors (:func:`add_distractor`) lie on the background
-    under the object. Rendered at the window's resolution directly (the photo's part under the window bicubic, the object
-    Lanczos, white outside the frame), not through a full-size photo: the same picture as ``square_crop`` of
-    that photo up to resampling, at a fraction of the cost."""
+    under the object. Rendered at the window's resolution directly (the photo's part under the window bicubic,
+    the object Lanczos, white outside the frame), not through a full-size photo: the same picture as
+    ``square_crop`` of that photo up to resampling, at a fraction of the cost."""
 
     box = object_box(rgba[..., 3])
     if box is None:

@@ -74,9 +74,11 @@ def test_train_save_reuse_and_load(tmp_path, tiny_overrides, compose_psvh):
     final = train_locator(ckpt, steps=2, batch_size=2, snet="model")
     assert final == locator_path(ckpt) == tmp_path / "finetune-x" / "locator" / "final.ckpt"
     settings = OmegaConf.load(final.parent / "locator.yaml")
-    assert settings.steps == 2 and settings.start == "the model's S-Net" and settings.model_ckpt == str(ckpt.resolve()) and settings.train_views[0] == 2
+    assert settings.steps == 2 and settings.model_ckpt == str(ckpt.resolve()) and settings.train_views[0] == 2
+    assert settings.start == "the model's S-Net"
     mtime = final.stat().st_mtime_ns
-    assert train_locator(ckpt, steps=2, batch_size=2, snet="model") == final and final.stat().st_mtime_ns == mtime  # reused
+    again = train_locator(ckpt, steps=2, batch_size=2, snet="model")
+    assert again == final and final.stat().st_mtime_ns == mtime                                      # reused
     net = load_locator(final)
     assert not net.training and net(torch.rand(1, 3, 128, 128)).shape == (1, 1, 128, 128)
     # started from the model's S-Net: 2 Adam steps at lr 1e-3 move no weight by more than ~2e-3, where a fresh
