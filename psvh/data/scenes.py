@@ -29,7 +29,7 @@ OBJECT_FILLS = (0.12, 0.9)   # the object's longer side ÷ the photo's shorter s
 SECOND_LOOK = 0.5            # share of samples seen through a square around the object (else the padded photo)
 SECOND_LOOK_JITTER = 0.25    # that square's side and centre jitter, as a fraction of its side
 PROCEDURAL = 0.5             # share of samples on a procedural background (psvh.data.backgrounds), else a photo
-DISTRACTORS = 0.5            # share of samples with 1–2 distractors (photo or procedural patches) under the object
+DISTRACTORS = 0.8            # share of samples with 1–2 distractors (photo or procedural patches) under the object
 DISTRACTOR_SIDES = (0.5, 1.5)  # a distractor's side ÷ the object's longer side (log-uniform)
 
 

@@ -4,7 +4,7 @@ S-Net learns silhouettes of objects framed as R2N2 frames them, on white or on t
 where the object covers a tenth of the frame, off-centre, its silhouette is unreliable (README: Predict). The
 locator is a second net of S-Net's shape (by default a larger one than the model's, below) trained on photos
 built for the purpose (:mod:`psvh.data.scenes`): a training-split rendering pasted at a random scale and place on
-a training-pool background photo or a procedural one, over distractors half the time (patches of photo or
+a training-pool background photo or a procedural one, mostly over distractors (patches of photo or
 texture that are not the object), seen through the windows the crop uses — the
 whole photo padded to a white square, and a square around the object at about R2N2's scale. It answers one
 question per pixel of the 128² window: is this the object?
