@@ -136,10 +136,10 @@ def locator_sample(rgba: np.ndarray, backgrounds: list[np.ndarray], rng: np.rand
     ``backgrounds`` scaled to cover it (mirrored half the time), or with odds :data:`PROCEDURAL` a procedural one
     (gradients, noise, textures, clutter: the training pool of a dozen photos is too few to learn "the object is
     not the background" from) — with ``rgba``'s object at a random scale (:data:`OBJECT_FILLS`, its longer
-    side ÷ the frame's shorter side) and place, wholly inside. The window is, with odds :data:`SECOND_LOOK`, a square around the object
-    whose side makes the object span :data:`~psvh.data.r2n2.R2N2_FILL` of it, jittered in side and
-    centre by :data:`SECOND_LOOK_JITTER` (the object kept inside), else the whole frame padded to a white
-    square. With odds :data:`DISTRACTORS`, one or two distractors (:func:`add_distractor`) lie on the background
+    side ÷ the frame's shorter side) and place, wholly inside. The window is, with odds :data:`SECOND_LOOK`, a
+    square around the object whose side makes the object span :data:`~psvh.data.r2n2.R2N2_FILL` of it, jittered
+    in side and centre by :data:`SECOND_LOOK_JITTER` (the object kept inside), else the whole frame padded to a
+    white square. With odds :data:`DISTRACTORS`, one or two distractors (:func:`add_distractor`) lie on the background
     under the object. Rendered at the window's resolution directly (the photo's part under the window bicubic,
     the object Lanczos, white outside the frame), not through a full-size photo: the same picture as
     ``square_crop`` of that photo up to resampling, at a fraction of the cost."""
