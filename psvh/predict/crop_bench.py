@@ -8,7 +8,7 @@ Usage::
 Test views come from the data the checkpoint's stored config points at (its ``data``, or ``test_data`` merged
 over it, as :func:`psvh.pipeline.evaluation_datamodule` evaluates): ``--objects`` test models spread evenly over
 the test split (so over its categories) × ``--views`` views spread over each model's views. Each view is
-measured four ways, IoU of V⁺ (V for a coarse checkpoint) at 0.4 against the GT 32³ voxels:
+measured five ways, IoU of V⁺ (V for a coarse checkpoint) at 0.4 against the GT 32³ voxels:
 
 * ``centred``: the view as evaluation feeds it (the 137² rendering's centred 128², on the data's test
   background: white unless its ``test_background`` is ``images``);
@@ -33,7 +33,7 @@ measured four ways, IoU of V⁺ (V for a coarse checkpoint) at 0.4 against the G
 box's longer side (default :data:`psvh.data.r2n2.R2N2_CENTRE_OFFSET`, as ``python -m psvh.predict`` crops;
 ``0 0`` centres the box).
 
-The photos are deterministic per ``--seed``. ``DIR/crop_bench.json`` holds the four means, ``ratio`` =
+The photos are deterministic per ``--seed``. ``DIR/crop_bench.json`` holds the five means, ``ratio`` =
 auto_crop / pasted_centred (the headline), ``ratio_white`` = auto_crop / centred (which also counts the
 background's effect), per-category means, how each crop was chosen, how close the found object box came to the
 pasted one (box IoU, share within 4 px), per-image rows, the CPU (its model name, :func:`psvh.precision.cpu_name`) and the timings (with
@@ -57,8 +57,8 @@ from PIL import Image
 
 from psvh.io import atomic_write_text
 from psvh.precision import cpu_name
-from psvh.predict.autocrop import box_iou, margin_squares
 from psvh.data.r2n2 import R2N2_CENTRE_OFFSET
+from psvh.predict.autocrop import box_iou, margin_squares
 from psvh.predict.images import Prepared, prepare, read_photo
 from psvh.data.scenes import cover
 from psvh.predict.paste import paste_centred, paste_view
@@ -226,7 +226,8 @@ def run_crop_bench(ckpt: str | Path, out: str | Path, *, objects: int = 80, view
                "refined": refine, "data_root": str(data.root), "test_split": data.test_split,
                "test_background": data.test_background, "frame": [width, height], "max_area": max_area,
                "seed": seed, "threshold": THRESHOLD, "locator": None if locator is None else str(locator),
-               "centre_offset": [float(v) for v in centre_offset], **summarise(rows), "cpu": cpu_name(), "device": str(device),
+               "centre_offset": [float(v) for v in centre_offset], **summarise(rows), "cpu": cpu_name(),
+               "device": str(device),
                "torch": torch.__version__, "seconds": round(time.perf_counter() - started, 1),
                # what the automatic crop's search adds per photo: the same photos' predict path with the centred square
                "search_seconds_per_photo": round((seconds["auto_crop"] - seconds["centre_crop"]) / len(rows), 4),

@@ -81,10 +81,10 @@ def crop_photos(model, photos: Sequence[Photo], *, bbox: tuple[int, int, int, in
     window's silhouette has an object; with a ``locator`` (:mod:`psvh.predict.locator`), the box it finds
     instead (``crop_method`` ``locator``). Each square around a found box is framed as training frames its
     views (:func:`psvh.predict.autocrop.margin_squares`, its centre ``centre_offset`` of the box's longer side
-    from the box's: R2N2's views are centred a little above their object). The S-Net search is opt-in: the cpu preset's S-Net does not segment on
-    backgrounds unlike training's, and the search then picks wrong windows (on the authors' 8 demo inputs,
-    which are already framed, it chose a part of the image for most of them). K follows the square as
-    for ``bbox`` (:func:`psvh.predict.images.prepare`). Returns one :class:`Prepared` per photo, or the
+    from the box's: R2N2's views are centred a little above their object). The S-Net search is opt-in: the cpu
+    preset's S-Net does not segment on backgrounds unlike training's, and the search then picks wrong windows
+    (on the authors' 8 demo inputs, which are already framed, it chose a part of the image for most of them). K
+    follows the square as for ``bbox`` (:func:`psvh.predict.images.prepare`). Returns one :class:`Prepared` per photo, or the
     :class:`ImageError` that photo raised (a ``bbox`` outside it)."""
     if crop not in CROPS:
         raise ValueError(f"crop={crop!r}: expected one of {CROPS}")
