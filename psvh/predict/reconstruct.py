@@ -84,8 +84,8 @@ def crop_photos(model, photos: Sequence[Photo], *, bbox: tuple[int, int, int, in
     from the box's: R2N2's views are centred a little above their object). The S-Net search is opt-in: the cpu
     preset's S-Net does not segment on backgrounds unlike training's, and the search then picks wrong windows
     (on the authors' 8 demo inputs, which are already framed, it chose a part of the image for most of them). K
-    follows the square as for ``bbox`` (:func:`psvh.predict.images.prepare`). Returns one :class:`Prepared` per photo, or the
-    :class:`ImageError` that photo raised (a ``bbox`` outside it)."""
+    follows the square as for ``bbox`` (:func:`psvh.predict.images.prepare`). Returns one :class:`Prepared` per
+    photo, or the :class:`ImageError` that photo raised (a ``bbox`` outside it)."""
     if crop not in CROPS:
         raise ValueError(f"crop={crop!r}: expected one of {CROPS}")
     from psvh.predict.locator import locate_photo  # here: python -m psvh.predict.locator imports this package
