@@ -40,6 +40,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--locator", metavar="PATH",
                         help="object locator for --crop auto (python -m psvh.predict.locator); default: the one "
                              "trained beside the checkpoint, if any, else S-Net's window search; none: the search")
+    parser.add_argument("--no-grabcut", dest="grabcut", action="store_false",
+                        help="--crop auto: the locator's box as its silhouette gives it, without GrabCut's sharpening")
     parser.add_argument("--mesh-format", default="obj", metavar="FMT[,FMT]",
                         help=f"surface file formats, comma-separated from {','.join(MESH_FORMATS)} (default: obj)")
     parser.add_argument("--vertex-colors", action="store_true",
@@ -137,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     result = predict_images(paths, model, out_dir, hull=hull, refine=stage != "coarse", bbox=args.bbox,
                             focal=args.focal, crop=args.crop, batch_size=args.batch_size, threshold=args.threshold,
                             category=category, device=device, mesh_formats=mesh_formats,
-                            vertex_colors=args.vertex_colors, locator=locator)
+                            vertex_colors=args.vertex_colors, locator=locator, grabcut=args.grabcut)
     for name, info in result["written"].items():
         print(f"  {name}: {info['faces']} faces, {info['voxels']} voxels ≥ {args.threshold}, crop "
               f"{info['crop']} {info['crop_box']}  ({info['source']})")

@@ -4,6 +4,7 @@ Usage::
 
     python -m psvh.predict.crop_bench --ckpt CKPT [--objects 80] [--views 4] [--out DIR] [--frame 400 300]
                                       [--max-area 0.25] [--seed 0] [--batch-size 16] [--device auto]
+                                      [--locator PATH] [--centre-offset DX DY] [--no-grabcut]
 
 Test views come from the data the checkpoint's stored config points at (its ``data``, or ``test_data`` merged
 over it, as :func:`psvh.pipeline.evaluation_datamodule` evaluates): ``--objects`` test models spread evenly over
@@ -31,7 +32,8 @@ measured five ways, IoU of V⁺ (V for a coarse checkpoint) at 0.4 against the G
 
 ``--centre-offset DX DY`` sets where the square around a box (found or oracle) is centred, in units of the
 box's longer side (default :data:`psvh.data.r2n2.R2N2_CENTRE_OFFSET`, as ``python -m psvh.predict`` crops;
-``0 0`` centres the box).
+``0 0`` centres the box). ``--no-grabcut`` keeps the locator's box as its silhouette gives it
+(:mod:`psvh.predict.grabcut`: by default GrabCut sharpens it).
 
 The photos are deterministic per ``--seed``. ``DIR/crop_bench.json`` holds the five means, ``ratio`` =
 auto_crop / pasted_centred (the headline), ``ratio_white`` = auto_crop / centred (which also counts the
@@ -138,11 +140,12 @@ def _groups(categories: list[int], heads: int) -> dict[int | None, list[int]]:
 def run_crop_bench(ckpt: str | Path, out: str | Path, *, objects: int = 80, views: int = 4,
                    frame: tuple[int, int] = (400, 300), max_area: float = 0.25, seed: int = 0, batch_size: int = 16,
                    device: str | torch.device = "cpu", locator: str | Path | None = None,
-                   centre_offset: tuple[float, float] = R2N2_CENTRE_OFFSET) -> dict:
+                   centre_offset: tuple[float, float] = R2N2_CENTRE_OFFSET, grabcut: bool = True) -> dict:
     """The benchmark of the module docstring on checkpoint ``ckpt``, into folder ``out``; returns (and writes
     to ``out/crop_bench.json``) the summary. ``frame``: (W, H) of the photos in pixels. ``locator``: the object
     locator's ``final.ckpt`` the automatic crop uses (:mod:`psvh.predict.locator`); None: S-Net's window search.
-    ``centre_offset``: where the square around a box is centred (:func:`psvh.predict.autocrop.margin_squares`)."""
+    ``centre_offset``: where the square around a box is centred (:func:`psvh.predict.autocrop.margin_squares`);
+    ``grabcut``: the locator's box sharpened by GrabCut (:func:`psvh.predict.locator.locate_photo`)."""
     from psvh.data.backgrounds import load_backgrounds
     from psvh.model import load_model
     from psvh.pipeline import evaluation_datamodule, prepared_datamodule
@@ -212,7 +215,7 @@ def run_crop_bench(ckpt: str | Path, out: str | Path, *, objects: int = 80, view
                 predict_images([files[n] for n in members], model, out / "predict", hull=hull, refine=refine,
                                crop=crop, batch_size=batch_size, threshold=THRESHOLD, category=category,
                                device=device, progress=False, writers=[collector], locator=locator_net,
-                               centre_offset=centre_offset)
+                               centre_offset=centre_offset, grabcut=grabcut)
                 for n in members:
                     seen = collector.seen[rows[n]["name"]]
                     rows[n][f"iou_{way}"] = _iou(seen["probs"], voxels[n])
@@ -226,7 +229,7 @@ def run_crop_bench(ckpt: str | Path, out: str | Path, *, objects: int = 80, view
                "refined": refine, "data_root": str(data.root), "test_split": data.test_split,
                "test_background": data.test_background, "frame": [width, height], "max_area": max_area,
                "seed": seed, "threshold": THRESHOLD, "locator": None if locator is None else str(locator),
-               "centre_offset": [float(v) for v in centre_offset], **summarise(rows), "cpu": cpu_name(),
+               "centre_offset": [float(v) for v in centre_offset], "grabcut": bool(grabcut), **summarise(rows), "cpu": cpu_name(),
                "device": str(device),
                "torch": torch.__version__, "seconds": round(time.perf_counter() - started, 1),
                # what the automatic crop's search adds per photo: the same photos' predict path with the centred square
@@ -275,6 +278,8 @@ def main(argv: list[str] | None = None) -> int:
                         f"(default R2N2's {R2N2_CENTRE_OFFSET}; 0 0 centres the box)")
     parser.add_argument("--locator", metavar="PATH", help="object locator for the automatic crop (default: the one "
                         "trained beside the checkpoint, if any, else S-Net's window search; none: the search)")
+    parser.add_argument("--no-grabcut", dest="grabcut", action="store_false",
+                        help="the locator's box as its silhouette gives it, without GrabCut's sharpening")
     args = parser.parse_args(argv)
     if min(args.objects, args.views, args.batch_size) < 1 or not 0 < args.max_area <= 1 or min(args.frame) < 16:
         print("error: need --objects, --views, --batch-size ≥ 1, 0 < --max-area ≤ 1, --frame ≥ 16 px", file=sys.stderr)
@@ -300,7 +305,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         summary = run_crop_bench(ckpt, out, objects=args.objects, views=args.views, frame=tuple(args.frame),
                                  max_area=args.max_area, seed=args.seed, batch_size=args.batch_size, device=device,
-                                 locator=locator, centre_offset=tuple(args.centre_offset))
+                                 locator=locator, centre_offset=tuple(args.centre_offset), grabcut=args.grabcut)
     except CheckpointError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

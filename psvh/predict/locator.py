@@ -14,7 +14,8 @@ question per pixel of the 128² window: is this the object?
 ``last.ckpt``), where ``python -m psvh.predict --crop auto`` finds it (:func:`locator_path`).
 :func:`locate_photo` is the crop's search with it: one look at the padded photo, the largest connected
 component of ``p > 0.5`` as the object box, then one more look in the square with R2N2's margin around that
-box (:func:`psvh.predict.window_search.search_object_box` with no window grid).
+box (:func:`psvh.predict.window_search.search_object_box` with no window grid), whose box GrabCut sharpens
+(:mod:`psvh.predict.grabcut`: the net's silhouette there seeds the cut).
 
 The locator's net is, by default, not the model's S-Net but a larger one of the ``model/snet`` config group,
 :data:`SNET` (``cpu_deep``: 4× the parameters, 8× the FLOPs, from a seeded random start), because on the crop
@@ -156,17 +157,21 @@ def load_locator(path: str | Path, device: str | torch.device = "cpu") -> nn.Mod
     return net.eval().to(device)
 
 
-def locate_photo(net: nn.Module, rgb, device: str | torch.device = "cpu"):
+def locate_photo(net: nn.Module, rgb, device: str | torch.device = "cpu", grabcut: bool = True):
     """The object box of the PIL RGB image ``rgb`` by the locator ``net`` (module docstring): a
-    :class:`psvh.predict.window_search.Found` (``box`` None where no pixel of the padded photo is above 0.5)."""
+    :class:`psvh.predict.window_search.Found` (``box`` None where no pixel of the padded photo is above 0.5).
+    With ``grabcut``, the second look's box is GrabCut's cut seeded by the net's silhouette there
+    (:func:`psvh.predict.grabcut.grabcut_box`; README: the box), else the silhouette's own."""
     from psvh.predict import window_search
+    from psvh.predict.grabcut import grabcut_box
 
     def probabilities(windows: np.ndarray) -> np.ndarray:
         with torch.inference_mode():
             logits = net(window_search.window_images(rgb, windows).to(device))
             return torch.sigmoid(logits.float())[:, 0].cpu().numpy()
 
-    return window_search.search_object_box(*rgb.size, probabilities, scales=())
+    sharpen = (lambda square, silhouette: grabcut_box(rgb, square, silhouette)) if grabcut else None
+    return window_search.search_object_box(*rgb.size, probabilities, scales=(), sharpen=sharpen)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -72,14 +72,16 @@ def search_photo(model, photo: Photo, device: str | torch.device = "cpu") -> win
 def crop_photos(model, photos: Sequence[Photo], *, bbox: tuple[int, int, int, int] | None = None,
                 focal: float | None = None, crop: str = "alpha", device: str | torch.device = "cpu",
                 locator: torch.nn.Module | None = None,
-                centre_offset: tuple[float, float] = autocrop.R2N2_CENTRE_OFFSET) -> list[Prepared | ImageError]:
+                centre_offset: tuple[float, float] = autocrop.R2N2_CENTRE_OFFSET,
+                grabcut: bool = True) -> list[Prepared | ImageError]:
     """Each photo's network input, with its square chosen by ``bbox`` (for every photo) if given, else by
     ``crop``: ``centre`` the largest centred square; ``alpha`` (the default) the square around the object's
     alpha box (:mod:`psvh.predict.autocrop`, R2N2's margin) where the alpha is meaningful, else the centred
     square; ``auto`` as ``alpha``, but without alpha the box that S-Net's window search finds
     (:func:`search_photo`), with R2N2's margin, and the centred square, with a logged warning, where no
     window's silhouette has an object; with a ``locator`` (:mod:`psvh.predict.locator`), the box it finds
-    instead (``crop_method`` ``locator``). Each square around a found box is framed as training frames its
+    instead (``crop_method`` ``locator``; sharpened by GrabCut with ``grabcut``,
+    :func:`psvh.predict.locator.locate_photo`). Each square around a found box is framed as training frames its
     views (:func:`psvh.predict.autocrop.margin_squares`, its centre ``centre_offset`` of the box's longer side
     from the box's: R2N2's views are centred a little above their object). The S-Net search is opt-in: the cpu
     preset's S-Net does not segment on backgrounds unlike training's, and the search then picks wrong windows
@@ -101,7 +103,7 @@ def crop_photos(model, photos: Sequence[Photo], *, bbox: tuple[int, int, int, in
             elif crop == "alpha":
                 out[n] = prepare(photo, None, focal)
             elif (found := (search_photo(model, photo, device) if locator is None
-                            else locate_photo(locator, photo.rgb, device)).box) is not None:
+                            else locate_photo(locator, photo.rgb, device, grabcut)).box) is not None:
                 boxes[n] = (found, "silhouette" if locator is None else "locator")
             else:
                 log.warning("%s: %s found no object (no pixel with p > %s); using the largest centred square "
@@ -148,12 +150,12 @@ def predict_images(paths: Sequence[str | os.PathLike], model, out_dir: str | os.
                    device: str | torch.device = "cpu", progress: bool | None = None,
                    writers: list[Writer] | None = None, mesh_formats: Sequence[str] = ("obj",),
                    vertex_colors: bool = False, locator: torch.nn.Module | None = None,
-                   centre_offset: tuple[float, float] = autocrop.R2N2_CENTRE_OFFSET) -> dict:
+                   centre_offset: tuple[float, float] = autocrop.R2N2_CENTRE_OFFSET, grabcut: bool = True) -> dict:
     """Reconstruct every image in ``paths`` with ``model`` (a :class:`psvh.model.PSVHModel`; ``hull``:
     ``predicted`` or ``none``, as the model was trained; ``refine``: V⁺, else V) into ``out_dir``; each square
     chosen by ``bbox``, else ``crop`` (``alpha``, ``auto`` or ``centre``: :func:`crop_photos`; ``locator``: the
     object locator ``auto`` uses, None for S-Net's window search; ``centre_offset``: where a found box's square
-    is centred, :func:`crop_photos`).
+    is centred; ``grabcut``: the locator's box sharpened by GrabCut, :func:`crop_photos`).
 
     ``writers`` default to :func:`psvh.predict.writers.default_writers` at ``threshold`` (meshes in
     ``mesh_formats``, GLB/PLY coloured from the input view with ``vertex_colors``); each is closed at the
@@ -195,7 +197,7 @@ def predict_images(paths: Sequence[str | os.PathLike], model, out_dir: str | os.
                     bar.update(1)
             chunk: list[tuple[Path, str, Prepared]] = []
             preps = crop_photos(model, [r[2] for r in read], bbox=bbox, focal=focal, crop=crop, device=device,
-                                locator=locator, centre_offset=centre_offset)
+                                locator=locator, centre_offset=centre_offset, grabcut=grabcut)
             for (path, name, _), prep in zip(read, preps):
                 if isinstance(prep, ImageError):
                     result["failed"][str(path)] = str(prep)

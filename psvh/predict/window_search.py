@@ -120,14 +120,16 @@ class Found:
 
 
 def search_object_box(width: int, height: int, silhouettes_of: Callable[[np.ndarray], np.ndarray], *,
-                      scales: Sequence[float] = SCALES, stride: float = STRIDE,
-                      refine: int = REFINE_PASSES) -> Found:
+                      scales: Sequence[float] = SCALES, stride: float = STRIDE, refine: int = REFINE_PASSES,
+                      sharpen: Callable[[np.ndarray, np.ndarray], list[int] | None] | None = None) -> Found:
     """The object box of a ``width`` × ``height`` image, by the search of the module docstring.
 
     silhouettes_of: windows (M, 4) int64 in original pixels → (M, S, S) silhouette probabilities of those
     windows resized to the S² input (S-Net on :func:`window_images`). The best window's box is mapped back to
     original pixels (:func:`~psvh.predict.autocrop.input_to_original`); then, ``refine`` times, the square with
-    R2N2's margin around it is looked at and its box (largest component) replaces it where one is found."""
+    R2N2's margin around it is looked at and its box (largest component) replaces it where one is found; with
+    ``sharpen`` (square (4,) int64, its silhouette (S, S) → a box in original pixels or None), the box it returns
+    instead, where it returns one (:func:`psvh.predict.grabcut.grabcut_box`)."""
     windows = search_windows(width, height, scales, stride)
     silhouettes = np.asarray(silhouettes_of(windows))
     scores, boxes, _ = window_scores(silhouettes)
@@ -141,10 +143,12 @@ def search_object_box(width: int, height: int, silhouettes_of: Callable[[np.ndar
     looked = len(windows)
     for _ in range(refine):
         square = margin_squares(box)
-        boxes, found = silhouette_boxes(np.asarray(silhouettes_of(square)))
+        silhouette = np.asarray(silhouettes_of(square))
+        boxes, found = silhouette_boxes(silhouette)
         looked += 1
         again = input_to_original(boxes, square, size, side)
         if not found[0] or not (again[0, 2:] > again[0, :2]).all():
             break
-        box = again
+        sharpened = None if sharpen is None else sharpen(square[0], silhouette[0])
+        box = again if sharpened is None else np.array([sharpened], np.int64)
     return Found(box[0].tolist(), windows[best].tolist(), float(scores[best]), looked)
