@@ -2,9 +2,10 @@
 
 Usage::
 
-    python -m psvh.predict chair.jpg plane.png photos/ [--ckpt CKPT] [--out DIR] [--crop {alpha,auto,centre}]
+    python -m psvh.predict chair.jpg plane.png photos/ [--ckpt CKPT] [--out DIR] [--crop {auto,alpha,centre}]
                            [--bbox x0 y0 x1 y1] [--focal F] [--mesh-format obj[,glb,ply]] [--vertex-colors]
-                           [--batch-size 16] [--threshold 0.4] [--category NAME] [--device auto]
+                           [--locator PATH|none] [--no-grabcut] [--batch-size 16] [--threshold 0.4]
+                           [--category NAME] [--device auto]
 
 A folder argument stands for the ``*.png``/``*.jpg``/``*.jpeg`` files in it. ``--ckpt`` defaults to the
 newest ``final.ckpt`` under ``$PSVH_OUTPUT_ROOT/stages/finetune-*/`` (``outputs/`` when unset) whose stored
@@ -24,20 +25,24 @@ Which square (``crop_method`` in ``NAME_pose.json``; :mod:`psvh.predict.autocrop
 ----------------------------------------------------------------------------------------------------------------------
 * ``bbox``: ``--bbox x0 y0 x1 y1`` (original pixels, x1/y1 exclusive) for every image, padded to a square
   around its centre, only the box's pixels kept; it overrides ``--crop``.
-* ``--crop alpha`` (the default): ``alpha`` (below) where the image has a meaningful alpha channel, else
-  ``centre``. S-Net's search (``silhouette``) is opt-in, ``--crop auto``: the cpu preset's S-Net does not
-  segment on backgrounds unlike training's, and on the authors' 8 demo inputs (already framed) the search
-  picked a part of the image for most of them.
-* ``--crop auto`` finds the object and crops the square it fills as an R2N2 object fills its
+* ``--crop auto`` (the default) finds the object and crops the square it fills as an R2N2 object fills its
   view (its longer side spans 88/128 of the square: the median over real and generated R2N2 renderings,
-  :data:`psvh.data.r2n2.R2N2_FILL`), then runs the network on that square:
-  ``alpha`` where the image has a meaningful alpha channel (the box of alpha > 127, the training silhouettes'
-  rule); else ``silhouette``: S-Net on square windows of several sizes (the whole image padded to a square,
-  and squares of 1, 0.7, 0.5, 0.35 × the shorter side on a grid of stride ≤ a third of their side, each resized
+  :data:`psvh.data.r2n2.R2N2_FILL`; centred 0.06 of that side above the box, as R2N2 centres its views), then
+  runs the network on that square: ``alpha`` where the image has a meaningful alpha channel (the box of
+  alpha > 127, the training silhouettes' rule); else ``locator``: the object locator trained beside the
+  checkpoint (:mod:`psvh.predict.locator`; ``--locator PATH`` another) looks at the whole image padded to a
+  square, then in the square with R2N2's margin around the largest component it found, whose silhouette seeds
+  GrabCut (:mod:`psvh.predict.grabcut`; ``--no-grabcut`` keeps the silhouette's box). Without a locator,
+  images without alpha get ``centre``, and the command says how to train one. ``--locator none``:
+  ``silhouette`` instead, S-Net on square windows of several sizes (the whole image padded to a square, and
+  squares of 1, 0.7, 0.5, 0.35 × the shorter side on a grid of stride ≤ a third of their side, each resized
   to 128²), each silhouette scored by how much it looks like a training view (confident, its largest connected
   component's box spanning about 88/128 of the window, centred, not touching the border); the best window's
   box (p > 0.5, largest component), mapped back to the photo's pixels, looked at once more in the square with
-  R2N2's margin around it. Where no window's silhouette has an object: ``centre``, with a logged warning.
+  R2N2's margin around it — opt-in: the cpu preset's S-Net does not segment on backgrounds unlike training's,
+  and on the authors' 8 demo inputs (already framed) the search picked a part of the image for most of them.
+  Where the locator or the search finds no object: ``centre``, with a logged warning.
+* ``--crop alpha``: ``alpha`` where the image has a meaningful alpha channel, else ``centre``.
 * ``centre``: ``--crop centre``, the largest centred square (as before the automatic crop).
 
 Camera assumption

@@ -32,14 +32,16 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--bbox", type=int, nargs=4, metavar=("X0", "Y0", "X1", "Y1"),
                         help="object box in original pixels (x1, y1 exclusive), applied to every image; "
                              "overrides --crop")
-    parser.add_argument("--crop", choices=CROPS, default="alpha",
-                        help="alpha (default): a square around the object's alpha box with R2N2's margin, the "
-                             "largest centred square for an image without alpha; auto: without alpha, around "
-                             "the object S-Net's search over windows of several sizes finds (opt-in: unreliable "
-                             "on cluttered backgrounds); centre: the largest centred square")
+    parser.add_argument("--crop", choices=CROPS, default="auto",
+                        help="auto (default): a square with R2N2's margin around the object's alpha box, or, for "
+                             "an image without alpha, around the box the object locator finds (the one trained "
+                             "beside the checkpoint: python -m psvh.predict.locator), else the largest centred "
+                             "square; alpha: the alpha box, else the largest centred square; centre: the largest "
+                             "centred square")
     parser.add_argument("--locator", metavar="PATH",
-                        help="object locator for --crop auto (python -m psvh.predict.locator); default: the one "
-                             "trained beside the checkpoint, if any, else S-Net's window search; none: the search")
+                        help="object locator for --crop auto (default: the one trained beside the checkpoint); "
+                             "none: S-Net's search over windows of several sizes instead (unreliable on "
+                             "cluttered backgrounds)")
     parser.add_argument("--no-grabcut", dest="grabcut", action="store_false",
                         help="--crop auto: the locator's box as its silhouette gives it, without GrabCut's sharpening")
     parser.add_argument("--mesh-format", default="obj", metavar="FMT[,FMT]",
@@ -123,8 +125,8 @@ def main(argv: list[str] | None = None) -> int:
         print("error: no PNG/JPEG files in the given folders", file=sys.stderr)
         return 1
     print(f"model: {ckpt}")
-    locator = None
-    if args.crop == "auto":
+    locator, crop = None, args.crop
+    if crop == "auto":
         from psvh.predict.locator import load_locator, resolve_locator
 
         try:
@@ -134,10 +136,16 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         if found is not None:
             locator = load_locator(found, device)
-        print(f"automatic crop: {'object locator ' + str(found) if found else 'S-Net window search'}")
+            print(f"automatic crop: object locator {found}")
+        elif args.locator == "none":
+            print("automatic crop: S-Net window search")
+        else:  # S-Net's search is no default: on photos unlike its training views it picks wrong windows
+            crop = "alpha"
+            print(f"automatic crop: no object locator beside {ckpt} (train one: python -m psvh.predict.locator "
+                  "--ckpt CKPT); images without alpha get the largest centred square")
     started = time.perf_counter()
     result = predict_images(paths, model, out_dir, hull=hull, refine=stage != "coarse", bbox=args.bbox,
-                            focal=args.focal, crop=args.crop, batch_size=args.batch_size, threshold=args.threshold,
+                            focal=args.focal, crop=crop, batch_size=args.batch_size, threshold=args.threshold,
                             category=category, device=device, mesh_formats=mesh_formats,
                             vertex_colors=args.vertex_colors, locator=locator, grabcut=args.grabcut)
     for name, info in result["written"].items():

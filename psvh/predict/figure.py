@@ -198,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="render distance ratio (× 1.75 grid units; default: fit each mesh)")
     parser.add_argument("--rows", type=int, default=4, help="rows per block; blocks go side by side")
     parser.add_argument("--cell", type=int, default=256, help="cell side in px")
-    parser.add_argument("--crop", choices=CROPS, default="alpha", help="as python -m psvh.predict")
+    parser.add_argument("--crop", choices=CROPS, default="auto", help="as python -m psvh.predict")
     parser.add_argument("--bbox", type=int, nargs=4, metavar=("X0", "Y0", "X1", "Y1"), help="as python -m psvh.predict")
     parser.add_argument("--category", help="as python -m psvh.predict")
     parser.add_argument("--device", default="auto", help="as python -m psvh.predict")

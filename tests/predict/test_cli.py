@@ -44,6 +44,10 @@ def test_command_writes_all_files_and_reports_the_bad_one(tmp_path, checkpoint, 
     assert "bad.png" in captured.err and "cannot read image" in captured.err
     assert "wrote 4 of 5" in captured.out and "per image: .obj .glb .ply .binvox" in captured.out
     assert "cutout: " in captured.out and "crop alpha [1, 16, 118, 133]" in captured.out
+    # --crop auto is the default; without a locator beside the checkpoint, images without alpha: centred square
+    assert "automatic crop: no object locator beside" in captured.out
+    assert "python -m psvh.predict.locator" in captured.out
+    assert "grey: " in captured.out and "crop centre" in captured.out
     for name in ("noise", "cutout", "grey", "noise_2"):
         for suffix in PER_IMAGE:
             assert (out / f"{name}{suffix}").is_file(), f"{name}{suffix} missing"
@@ -73,6 +77,25 @@ def test_command_writes_all_files_and_reports_the_bad_one(tmp_path, checkpoint, 
     assert cutout["crop_box"] == [1, 16, 118, 133]
     assert (out / "predictions.rrd").is_file()
     assert not list(out.glob(".*.tmp"))
+
+
+def test_default_crop_uses_the_locator_beside_the_checkpoint(tmp_path, checkpoint, capsys, monkeypatch):
+    """With a locator (here an oracle for a black object on white), the default crop is the square around the box
+    it finds; --crop alpha ignores it (the centred square for a photo without alpha)."""
+    import psvh.predict.locator as locator
+    from tests.predict.test_locator import DarkIsObject, photo_with
+
+    box = [250, 30, 330, 110]
+    photo_with(box).save(tmp_path / "small.png")
+    monkeypatch.setattr(locator, "resolve_locator", lambda given, ckpt: tmp_path / "locator" / "final.ckpt")
+    monkeypatch.setattr(locator, "load_locator", lambda path, device="cpu": DarkIsObject())
+    assert main([str(tmp_path / "small.png"), "--ckpt", str(checkpoint), "--out", str(tmp_path / "auto")]) == 0
+    assert "automatic crop: object locator" in capsys.readouterr().out
+    info = json.loads((tmp_path / "auto" / "small_pose.json").read_text())
+    assert info["crop_method"] == "locator" and max(abs(a - b) for a, b in zip(info["object_box"], box)) <= 4
+    assert main([str(tmp_path / "small.png"), "--ckpt", str(checkpoint), "--out", str(tmp_path / "alpha"),
+                 "--crop", "alpha"]) == 0
+    assert json.loads((tmp_path / "alpha" / "small_pose.json").read_text())["crop_method"] == "centre"
 
 
 def test_no_checkpoint_exits_2_with_sentence(tmp_path, monkeypatch, capsys, save_image):
