@@ -9,14 +9,18 @@ How :func:`psvh.predict.reconstruct.crop_photos` uses them (``--crop auto``, the
 
 1. **alpha**: where the image has a meaningful alpha channel (:func:`alpha_box`), the object box is the
    bounding box of ``alpha > ALPHA_THRESHOLD`` (the training silhouettes' rule, :mod:`psvh.data.r2n2`);
-2. **silhouette**: otherwise S-Net looks through square windows of several sizes
+2. **locator**: otherwise, with the object locator (:mod:`psvh.predict.locator`), the largest connected
+   component of its silhouette of the whole image padded to a square (:func:`padded_square`), looked at once more
+   in its square, where GrabCut sharpens the box (:mod:`psvh.predict.grabcut`);
+   **silhouette**: without one (``--locator none``), S-Net looks through square windows of several sizes
    (:mod:`psvh.predict.window_search`: the whole image padded with white to a square,
    :func:`padded_square`, and smaller squares on a grid); in the window whose silhouette looks most like a
    training view, the thresholded silhouette's largest connected component (:func:`silhouette_boxes`), mapped
    back to original pixels (:func:`input_to_original`), is the object box, looked at once more in its square;
 3. the crop is the square around that box that the object fills as an R2N2 object fills its view
    (:func:`margin_squares`, :data:`psvh.data.r2n2.R2N2_FILL`), and the network runs again on it. Where no
-   window's silhouette has an object, the largest centred square (``centre``), with a logged warning.
+   silhouette has an object, the largest centred square (``centre``), with a logged warning; so too, without a
+   locator, in ``python -m psvh.predict`` (:mod:`psvh.predict.cli`: the S-Net search only when asked for).
 """
 
 from __future__ import annotations
