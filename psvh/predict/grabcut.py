@@ -11,7 +11,8 @@ What this module owns is the seeding and the box: pixels with ``p > threshold`` 
 above ``sure`` as certain object, the rest as probable background, and everything farther than ``keep`` × the
 seed box's longer side from that box as certain background; GrabCut runs ``iterations`` times on the square
 resized to ``size``² (bicubic, as the network input is made); the box is that of the largest connected
-component of what it calls object, mapped back to original pixels. The cut itself is OpenCV's.
+component of what it calls object, mapped back to original pixels. The cut itself is OpenCV's, its random
+k-means start seeded before each cut, so a photo's box does not depend on the photos cut before it.
 
 Boxes and squares are ``[x0, y0, x1, y1]`` in integer pixels, x1/y1 exclusive (:mod:`psvh.predict.autocrop`);
 probabilities (S, S) on the network's S² input of the square, row = y, column = x.
@@ -53,6 +54,7 @@ def grabcut_mask(rgb: np.ndarray, probs: np.ndarray, *, iterations: int = ITERAT
     mask[~near] = cv2.GC_BGD
     if seed.all():                    # no background colours to model: GrabCut would have nothing to cut
         return seed
+    cv2.setRNGSeed(0)                 # its k-means start draws from OpenCV's global RNG: same photo, same cut
     cv2.grabCut(np.ascontiguousarray(rgb[..., ::-1]), mask, None, np.zeros((1, 65)), np.zeros((1, 65)), iterations,
                 cv2.GC_INIT_WITH_MASK)
     return (mask == cv2.GC_FGD) | (mask == cv2.GC_PR_FGD)

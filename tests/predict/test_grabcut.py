@@ -71,6 +71,18 @@ def test_the_cut_puts_the_box_on_the_objects_edges(shape, grow):
     assert (cut & mask).sum() / (cut | mask).sum() > 0.9
 
 
+def test_a_cut_does_not_depend_on_the_cuts_before_it():
+    """OpenCV's k-means start draws from a global RNG; each cut seeds it, so the same input gives the same cut
+    however many cuts came before (a photo's box must not depend on its batch). Without the seeding, this input
+    (noise, every pixel a probable label) gives a different cut on about every other call."""
+    rng = np.random.default_rng(3)
+    rgb = rng.integers(0, 255, (64, 64, 3), dtype=np.uint8)
+    probs = np.where(rng.uniform(size=(64, 64)) > 0.5, 0.75, 0.25).astype(np.float32)
+    first = grabcut_mask(rgb, probs, iterations=1)
+    for _ in range(6):
+        np.testing.assert_array_equal(grabcut_mask(rgb, probs, iterations=1), first)
+
+
 def test_nothing_to_seed_gives_no_object():
     assert not grabcut_mask(textured(32, 32), np.zeros((32, 32), np.float32)).any()
     all_object = np.ones((32, 32), np.float32)
