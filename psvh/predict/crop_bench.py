@@ -230,9 +230,8 @@ def run_crop_bench(ckpt: str | Path, out: str | Path, *, objects: int = 80, view
                "test_background": data.test_background, "frame": [width, height], "max_area": max_area,
                "seed": seed, "threshold": THRESHOLD, "locator": None if locator is None else str(locator),
                "centre_offset": [float(v) for v in centre_offset], "grabcut": bool(grabcut), **summarise(rows),
-               "cpu": cpu_name(),
-               "device": str(device),
-               "torch": torch.__version__, "seconds": round(time.perf_counter() - started, 1),
+               "cpu": cpu_name(), "device": str(device), "torch": torch.__version__,
+               "seconds": round(time.perf_counter() - started, 1),
                # what the automatic crop's search adds per photo: the same photos' predict path with the centred square
                "search_seconds_per_photo": round((seconds["auto_crop"] - seconds["centre_crop"]) / len(rows), 4),
                "per_image": rows}

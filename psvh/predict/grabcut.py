@@ -43,8 +43,8 @@ def grabcut_mask(rgb: np.ndarray, probs: np.ndarray, *, iterations: int = ITERAT
     if rgb.ndim != 3 or rgb.shape[2] != 3 or probs.shape != rgb.shape[:2]:
         raise ValueError(f"rgb must be (H, W, 3) and probs (H, W) of the same size, got {rgb.shape}, {probs.shape}")
     seed = probs > threshold
-    if not seed.any():
-        return np.zeros(seed.shape, bool)
+    if not seed.any() or seed.all():  # nothing to seed, or no background colours for GrabCut to model
+        return seed
     mask = np.where(seed, cv2.GC_PR_FGD, cv2.GC_PR_BGD).astype(np.uint8)
     mask[probs > sure] = cv2.GC_FGD
     (x0, y0, x1, y1), = mask_boxes(seed[None])[0].tolist()
@@ -52,8 +52,6 @@ def grabcut_mask(rgb: np.ndarray, probs: np.ndarray, *, iterations: int = ITERAT
     near = np.zeros(seed.shape, bool)
     near[max(0, y0 - margin):y1 + margin, max(0, x0 - margin):x1 + margin] = True
     mask[~near] = cv2.GC_BGD
-    if seed.all():                    # no background colours to model: GrabCut would have nothing to cut
-        return seed
     cv2.setRNGSeed(0)                 # its k-means start draws from OpenCV's global RNG: same photo, same cut
     cv2.grabCut(np.ascontiguousarray(rgb[..., ::-1]), mask, None, np.zeros((1, 65)), np.zeros((1, 65)), iterations,
                 cv2.GC_INIT_WITH_MASK)

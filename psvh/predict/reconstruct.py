@@ -103,7 +103,7 @@ def crop_photos(model, photos: Sequence[Photo], *, bbox: tuple[int, int, int, in
             elif crop == "alpha":
                 out[n] = prepare(photo, None, focal)
             elif (found := (search_photo(model, photo, device) if locator is None
-                            else locate_photo(locator, photo.rgb, device, grabcut)).box) is not None:
+                            else locate_photo(locator, photo.rgb, device, grabcut=grabcut)).box) is not None:
                 boxes[n] = (found, "silhouette" if locator is None else "locator")
             else:
                 log.warning("%s: %s found no object (no pixel with p > %s); using the largest centred square "
