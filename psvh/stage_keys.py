@@ -37,6 +37,8 @@ def _data_identity(cfg: DictConfig) -> dict:
     for k in ("synsets", "split_file"):  # unset (the default): left out
         if data.get(k) is None:
             data.pop(k, None)
+    if data.get("crop_scale") == 0:  # off (the default): as before the option existed
+        data.pop("crop_scale")
     generate = data.get("generate") or {}
     for k, default in (("version", DEFAULT_VERSION), ("shapes", None)):  # defaults: keys as before they existed
         if k in generate and generate[k] == default:

@@ -60,6 +60,8 @@ class R2N2DataModule(L.LightningDataModule):
             when the trainer's accelerator is CUDA.
         image_size: network input (128); renderings are centre-cropped to it.
         crop_shift: max random crop shift in training (pixels; updates t_u, t_v).
+        crop_scale: max random zoom of the crop in training, log-uniform in [1/(1+x), 1+x] (updates t_u, t_v,
+            t_Z); 0 = none (:mod:`psvh.data.crop_jitter`).
         background_prob: fraction of training images on natural-image crops (paper: 0.5).
         backgrounds_dir: folder of photos (e.g. SUN397); None = scikit-image's bundled photos.
         augment: training-image augmentation (:class:`psvh.data.augment.ImageAugment` or its fields: colour
@@ -88,7 +90,8 @@ class R2N2DataModule(L.LightningDataModule):
 
     def __init__(self, root: str, categories: list[str], generate: dict | None = None, batch_size: int = 32,
                  eval_batch_size: int | None = None, num_workers: int | str = "auto", image_size: int = 128,
-                 crop_shift: int = 0, background_prob: float = 0.5, backgrounds_dir: str | None = None,
+                 crop_shift: int = 0, crop_scale: float = 0.0, background_prob: float = 0.5,
+                 backgrounds_dir: str | None = None,
                  test_background: str = "clean", test_split: str = "test", views: int | None = None,
                  max_models_per_category: int | None = None, on_bad_file: str = "error", seed: int = 0,
                  splits: str = "protocol", cache_dir: str | None = None, synsets: dict | None = None,
@@ -109,6 +112,7 @@ class R2N2DataModule(L.LightningDataModule):
         resolve_num_workers(num_workers)  # check it now
         self.eval_batch_size = eval_batch_size or batch_size
         self.image_size, self.crop_shift, self.background_prob = image_size, crop_shift, background_prob
+        self.crop_scale = crop_scale
         self.backgrounds_dir = backgrounds_dir
         self.augment = as_augment(augment)  # None when it changes nothing
         if test_background not in ("clean", "images"):
@@ -228,7 +232,8 @@ class R2N2DataModule(L.LightningDataModule):
             train = name == "train"
             use_bg = self.background_prob if train else float(self.test_background == "images")
             self.datasets[name] = R2N2Views(
-                index, self.image_size, crop_shift=self.crop_shift if train else 0, background_prob=use_bg,
+                index, self.image_size, crop_shift=self.crop_shift if train else 0,
+                crop_scale=self.crop_scale if train else 0.0, background_prob=use_bg,
                 backgrounds=backgrounds["train" if train else "heldout"],
                 seed=self.seed + (0 if train else 1000 + SPLITS.index(name)), deterministic=not train,
                 augment=self.augment if train else None)

@@ -32,6 +32,7 @@ import torch
 from torch.utils.data import Dataset, Sampler
 
 from psvh.data.augment import ImageAugment, as_augment, recolour_object
+from psvh.data.crop_jitter import draw_jitter, jitter_pose, jitter_window
 from psvh.data.backgrounds import plain_background, procedural_background, random_crop
 from psvh.data.r2n2 import ALPHA_THRESHOLD, ModelRecord, Problem, R2N2Error, load_model_views_or_problem
 from psvh.geometry import crop_intrinsics, r2n2_intrinsics, r2n2_pose
@@ -158,7 +159,9 @@ class R2N2Views(Dataset):
 
     crop_shift: max random shift (pixels) of the 128² crop window in training; the GT (t_u, t_v) move with
         the image so the object centre stays consistent (first-order exact: the shift is modelled as an
-        in-plane translation of the object).
+        in-plane translation of the object). Beyond the rendering's margin the window sees transparency.
+    crop_scale: max random zoom of the window in training, log-uniform in [1/(1+crop_scale), 1+crop_scale]
+        about its principal point (t_u, t_v, t_Z follow); 0 = none. Both: :mod:`psvh.data.crop_jitter`.
     background_prob: probability of a natural-image background (else plain white).
     backgrounds: list of uint8 photos (required when background_prob > 0).
     augment: the training image augmentation (:class:`psvh.data.augment.ImageAugment`, or its fields), drawn
@@ -172,10 +175,10 @@ class R2N2Views(Dataset):
     are drawn from ``(seed, epoch, item, torch.initial_seed())``.
     """
 
-    def __init__(self, index: ModelIndex, image_size: int = 128, crop_shift: int = 0,
+    def __init__(self, index: ModelIndex, image_size: int = 128, crop_shift: int = 0, crop_scale: float = 0.0,
                  background_prob: float = 0.0, backgrounds: list[np.ndarray] | None = None, seed: int = 0,
                  deterministic: bool = False, augment: ImageAugment | dict | None = None):
-        self.index, self.image_size, self.crop_shift = index, image_size, int(crop_shift)
+        self.index, self.image_size, self.crop_shift, self.crop_scale = index, image_size, int(crop_shift), float(crop_scale)
         self.augment = as_augment(augment)
         if self.augment is not None and deterministic:
             raise ValueError("image augmentation is for training items only; evaluation items "
@@ -188,10 +191,10 @@ class R2N2Views(Dataset):
         if background_prob > 0 and not self.backgrounds:
             raise ValueError("background_prob > 0 needs background images")
         self.seed, self.deterministic, self.epoch = seed, deterministic, 0
+        if self.crop_shift < 0 or self.crop_scale < 0:
+            raise ValueError(f"crop_shift ({crop_shift}) and crop_scale ({crop_scale}) must be >= 0")
         full = index.rgba.shape[2]
         self.offset = (full - image_size) // 2
-        if self.offset - self.crop_shift < 0 or self.offset + self.crop_shift + image_size > full:
-            raise ValueError(f"crop_shift {crop_shift} does not fit a {image_size}² crop of {full}² renderings")
         M, V = index.meta.shape[:2]
         K = crop_intrinsics(r2n2_intrinsics(full, torch.float64), self.offset, self.offset)
         m = torch.from_numpy(np.array(index.meta, dtype=np.float64).reshape(M * V, 5))  # a copy: memmaps are read-only
@@ -215,12 +218,10 @@ class R2N2Views(Dataset):
         epoch, item = (int(item[0]), int(item[1])) if isinstance(item, (tuple, list)) else (self.epoch, int(item))
         m, v = divmod(item, self.index.views)
         rng = self._rng(item, epoch)
-        dx = dy = 0
-        if self.crop_shift:
-            dx, dy = (int(x) for x in rng.integers(-self.crop_shift, self.crop_shift + 1, size=2))
-        y0, x0, s = self.offset + dy, self.offset + dx, self.image_size
-        rgba = self.index.rgba[m, v, y0:y0 + s, x0:x0 + s]
-        alpha = rgba[..., 3:4].astype(np.float32) / 255.0
+        dx, dy, zoom = draw_jitter(rng, self.crop_shift, self.crop_scale)
+        s = self.image_size
+        rgb, alpha = jitter_window(self.index.rgba[m, v], s, dx, dy, zoom)
+        silhouette = alpha[..., 0] > np.float32(ALPHA_THRESHOLD) / np.float32(255.0)
         if self.background_prob > 0 and rng.random() < self.background_prob:
             if self.plain > 0 and rng.random() < self.plain:
                 background = plain_background(s, rng).astype(np.float32) / 255.0
@@ -230,21 +231,17 @@ class R2N2Views(Dataset):
                 background = random_crop(self.backgrounds, s, rng).astype(np.float32) / 255.0
         else:
             background = np.float32(1.0)
-        rgb = rgba[..., :3].astype(np.float32) / 255.0
         if self.recolour > 0 and rng.random() < self.recolour:
             rgb = recolour_object(rgb, rng)
         image = rgb * alpha + background * (1.0 - alpha)
         image = np.ascontiguousarray(image.transpose(2, 0, 1))
         if self.augment is not None and self.augment.image_ops_enabled:
             image = self.augment(image, rng)  # the composited RGB only: silhouette, voxels, pose untouched
-        pose = self.pose[m, v].clone()
-        pose[3] -= dx  # the crop window moved right by dx ⇒ the object centre moves left in the crop
-        pose[4] -= dy
         return {
             "image": torch.from_numpy(image),
-            "silhouette": torch.from_numpy((rgba[..., 3] > ALPHA_THRESHOLD).astype(np.float32))[None],
+            "silhouette": torch.from_numpy(silhouette.astype(np.float32))[None],
             "voxels": torch.from_numpy(self.index.voxels[m].astype(np.float32))[None],
-            "pose": pose,
+            "pose": jitter_pose(self.pose[m, v], dx, dy, zoom),
             "K": self.K,
             "category": torch.tensor(self.index.category[m], dtype=torch.int64),
             "model_index": torch.tensor(m, dtype=torch.int64),

@@ -25,6 +25,7 @@ eval_batch_size: 64
 num_workers: auto
 image_size: 128
 crop_shift: 0           # > 0: random crop shift in training (pixels), updates t_u, t_v
+crop_scale: 0.0         # > 0: random crop zoom in training, log-uniform in [1/(1+x), 1+x], updates t_u, t_v, t_Z
 background_prob: 0.5    # paper: half of the training images on natural-image crops
 backgrounds_dir: null   # null = photos bundled with scikit-image; or a folder (e.g. SUN397)
 test_background: clean  # clean | images (paper Table 2)
