@@ -59,7 +59,7 @@ def jitter_window(rgba: np.ndarray, size: int, dx: int, dy: int, zoom: float) ->
     u = (out - c) / zoom + c + offset + dx  # rendering pixel coordinates sampled by output columns
     v = (out - c) / zoom + c + offset + dy
     grid = torch.stack(torch.meshgrid(2 * v / full - 1, 2 * u / full - 1, indexing="ij")[::-1], dim=-1)
-    image = torch.from_numpy(np.ascontiguousarray(rgba)).permute(2, 0, 1).to(torch.float32) / 255.0
+    image = torch.from_numpy(rgba.astype(np.float32)).permute(2, 0, 1) / 255.0  # a copy: caches are read-only
     image = torch.cat([image[:3] * image[3:], image[3:]])[None]  # premultiplied
     sampled = F.grid_sample(image, grid[None].to(torch.float32), mode="bilinear", padding_mode="zeros",
                             align_corners=False)[0]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 import torch
@@ -48,7 +50,10 @@ def test_a_shift_beyond_the_margin_sees_transparency_around_the_rendering():
     rgba[..., 3] = 255  # opaque everywhere, so straight colour is recoverable exactly
     dx, dy = 9, -12
     assert not window_fits(FULL, SIZE, dx, dy, 1.0)
-    rgb, alpha = jitter_window(rgba, SIZE, dx, dy, 1.0)
+    rgba.setflags(write=False)  # as the memory-mapped cache is
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # e.g. torch's warning on non-writable arrays
+        rgb, alpha = jitter_window(rgba, SIZE, dx, dy, 1.0)
     padded = np.pad(rgba, ((20, 20), (20, 20), (0, 0)))  # brute force: transparent border, then the slice
     window = padded[20 + 4 + dy:20 + 4 + dy + SIZE, 20 + 4 + dx:20 + 4 + dx + SIZE].astype(np.float32) / 255
     assert np.allclose(alpha, window[..., 3:], atol=1e-6)
