@@ -19,7 +19,6 @@ import math
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 
 def draw_jitter(rng: np.random.Generator, shift: int, scale: float) -> tuple[int, int, float]:
@@ -55,17 +54,32 @@ def jitter_window(rgba: np.ndarray, size: int, dx: int, dy: int, zoom: float) ->
         window = rgba[offset + dy:offset + dy + size, offset + dx:offset + dx + size]
         return window[..., :3].astype(np.float32) / 255.0, window[..., 3:4].astype(np.float32) / 255.0
     c = full / 2.0 - offset  # the crop's principal point
-    out = torch.arange(size, dtype=torch.float64) + 0.5
-    u = (out - c) / zoom + c + offset + dx  # rendering pixel coordinates sampled by output columns
-    v = (out - c) / zoom + c + offset + dy
-    grid = torch.stack(torch.meshgrid(2 * v / full - 1, 2 * u / full - 1, indexing="ij")[::-1], dim=-1)
-    image = torch.from_numpy(rgba.astype(np.float32)).permute(2, 0, 1) / 255.0  # a copy: caches are read-only
-    image = torch.cat([image[:3] * image[3:], image[3:]])[None]  # premultiplied
-    sampled = F.grid_sample(image, grid[None].to(torch.float32), mode="bilinear", padding_mode="zeros",
-                            align_corners=False)[0]
-    alpha = sampled[3:].clamp(0.0, 1.0)
-    rgb = torch.where(alpha > 0, sampled[:3] / alpha.clamp_min(1e-6), 0.0).clamp(0.0, 1.0)
-    return rgb.permute(1, 2, 0).numpy(), alpha.permute(1, 2, 0).numpy()
+    out = np.arange(size, dtype=np.float64) + 0.5
+    i0, i1, w0, w1 = _bilinear_taps((out - c) / zoom + c + offset + dy, full)  # rendering rows per output row
+    j0, j1, v0, v1 = _bilinear_taps((out - c) / zoom + c + offset + dx, full)  # and columns per output column
+    # planar float32, columns first: every pass gathers whole contiguous rows (numpy is slow on (..., 3) axes)
+    planes = rgba.transpose(2, 1, 0).astype(np.float32)  # (4, W, H); a copy, so read-only caches are fine
+    planes *= np.float32(1 / 255)
+    planes[:3] *= planes[3]  # premultiplied
+    planes = planes[:, j0] * v0[None, :, None] + planes[:, j1] * v1[None, :, None]  # (4, size, H)
+    planes = np.ascontiguousarray(planes.transpose(0, 2, 1))                         # (4, H, size)
+    planes = planes[:, i0] * w0[None, :, None] + planes[:, i1] * w1[None, :, None]  # (4, size, size)
+    alpha = np.clip(planes[3], 0.0, 1.0)
+    rgb = np.divide(planes[:3], alpha, out=np.zeros_like(planes[:3]), where=alpha > 0)
+    np.clip(rgb, 0.0, 1.0, out=rgb)
+    return rgb.transpose(1, 2, 0), alpha[..., None]
+
+
+def _bilinear_taps(coords: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Bilinear taps of continuous pixel coordinates ``coords`` (pixel i spans [i, i+1]) along an axis of
+    ``n`` pixels: the two indices and their weights, a weight 0 where a tap falls outside (transparent)."""
+    x = coords - 0.5
+    i0 = np.floor(x).astype(np.int64)
+    w1 = (x - i0).astype(np.float32)
+    w0 = 1.0 - w1
+    w0[(i0 < 0) | (i0 >= n)] = 0.0
+    w1[(i0 + 1 < 0) | (i0 + 1 >= n)] = 0.0
+    return np.clip(i0, 0, n - 1), np.clip(i0 + 1, 0, n - 1), w0, w1
 
 
 def jitter_pose(pose: torch.Tensor, dx: float, dy: float, zoom: float) -> torch.Tensor:

@@ -7,6 +7,7 @@ import warnings
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
 from psvh.data.crop_jitter import draw_jitter, jitter_pose, jitter_window, window_fits
 from psvh.data.dataset import R2N2Views, build_index
@@ -60,6 +61,25 @@ def test_a_shift_beyond_the_margin_sees_transparency_around_the_rendering():
     inside = window[..., 3] > 0
     assert np.allclose(rgb[inside], window[..., :3][inside], atol=1e-4)  # float32 sampling positions
     assert np.all(rgb[~inside] == 0)
+
+
+@pytest.mark.parametrize("dx,dy,zoom", [(0, 0, 1.13), (5, -9, 0.88), (-11, 2, 1.0)])
+def test_the_window_is_torch_grid_sample_of_premultiplied_colour(dx, dy, zoom):
+    """Independent reference: torch's bilinear grid_sample (zeros outside) at the documented sample points."""
+    rng = np.random.default_rng(4)
+    rgba = rng.integers(0, 256, (FULL, FULL, 4), dtype=np.uint8)
+    rgba[..., 3] = np.where(rng.random((FULL, FULL)) < 0.3, 0, rgba[..., 3])
+    rgb, alpha = jitter_window(rgba, SIZE, dx, dy, zoom)
+    offset = (FULL - SIZE) // 2
+    out = torch.arange(SIZE, dtype=torch.float64) + 0.5
+    u, v = (out - C) / zoom + C + offset + dx, (out - C) / zoom + C + offset + dy
+    gv, gu = torch.meshgrid(2 * v / FULL - 1, 2 * u / FULL - 1, indexing="ij")
+    image = torch.from_numpy(rgba.astype(np.float64) / 255).permute(2, 0, 1)
+    image = torch.cat([image[:3] * image[3:], image[3:]])[None]
+    ref = F.grid_sample(image, torch.stack([gu, gv], -1)[None], mode="bilinear", padding_mode="zeros",
+                        align_corners=False)[0].permute(1, 2, 0).numpy()
+    assert np.allclose(alpha[..., 0], ref[..., 3], atol=1e-5)
+    assert np.allclose(rgb * alpha, ref[..., :3], atol=1e-5)
 
 
 @pytest.mark.parametrize("dx,dy,zoom", [(0, 0, 1.15), (0, 0, 0.87), (3, -2, 1.1), (-6, 5, 0.9)])
