@@ -6,8 +6,9 @@ only crops, blends and converts arrays — no file parsing in the training loop.
 
 Item layout (one view; frames and units in :mod:`psvh.geometry`):
 
-* ``image``: float32 (3, 128, 128) in [0, 1], the rendering centre-cropped 137 → 128 and composited on a plain
-  white background or, with probability ``background_prob``, on a random natural-image crop (or, for a share
+* ``image``: float32 (3, 128, 128) in [0, 1], the rendering centre-cropped 137 → 128 (in training moved and
+  zoomed by the crop jitter when on, :mod:`psvh.data.crop_jitter`) and composited on a plain white background
+  or, with probability ``background_prob``, on a random natural-image crop (or, for a share
   ``augment.procedural_backgrounds`` of those, a procedural background); training images are then augmented
   (:mod:`psvh.data.augment`: colour, gamma, blur, noise, JPEG; none by default, never in evaluation);
 * ``silhouette``: float32 (1, 128, 128), alpha > ``ALPHA_THRESHOLD`` (127);

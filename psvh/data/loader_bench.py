@@ -1,4 +1,5 @@
-"""``python -m psvh.data.loader_bench ROOT [--ranks 1 2] [--modes memory cache] [--cache-dir DIR] [--fresh]``
+"""``python -m psvh.data.loader_bench ROOT [--ranks 1 2] [--modes memory cache] [--cache-dir DIR] [--fresh]
+[--crop-shift N] [--crop-scale X]``
 
 Host memory per rank and train-loader throughput of :class:`~psvh.data.datamodule.R2N2DataModule`, with the
 former in-memory index (``memory``: ``cache_dir=None``) and the memory-mapped cache (``cache``). For each mode
@@ -14,6 +15,8 @@ rank:
   cannot be shared or evicted), and ``peak_rss_mb`` (VmHWM);
 * ``images_per_s``: train items (crop, background, float conversion; ``num_workers=0``) over ``--batches``
   batches after one warm-up batch. No network runs: these are float-free data-loading figures.
+  ``--crop-shift`` / ``--crop-scale`` set the training crop jitter (:mod:`psvh.data.crop_jitter`; off by
+  default, as in ``make run``), to weigh its cost.
 """
 
 from __future__ import annotations
@@ -51,7 +54,8 @@ def run_rank(args) -> dict:
     world, rank = int(os.environ.get("WORLD_SIZE", 1)), int(os.environ.get("RANK", 0))
     started = time.perf_counter()
     dm = R2N2DataModule(args.root, args.categories, batch_size=args.batch_size, num_workers=0,
-                        cache_dir=args.cache_dir if args.mode == "cache" else None, seed=0)
+                        cache_dir=args.cache_dir if args.mode == "cache" else None, seed=0,
+                        crop_shift=args.crop_shift, crop_scale=args.crop_scale)
     dm.setup()
     setup_s = time.perf_counter() - started
     loader = dm.train_dataloader()
@@ -89,6 +93,8 @@ def main(argv=None) -> None:
     p.add_argument("--batches", type=int, default=40)
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--json", default=None, help="also write the rows to this file")
+    p.add_argument("--crop-shift", type=int, default=0, help="training crop jitter: max shift (pixels)")
+    p.add_argument("--crop-scale", type=float, default=0.0, help="training crop jitter: max zoom - 1")
     p.add_argument("--mode", choices=["memory", "cache"], help=argparse.SUPPRESS)  # set in the rank processes
     args = p.parse_args(argv)
     args.categories = args.categories.split(",") if isinstance(args.categories, str) else args.categories
@@ -108,7 +114,8 @@ def main(argv=None) -> None:
                        "LOCAL_WORLD_SIZE": str(world)}
                 cmd = [sys.executable, "-m", "psvh.data.loader_bench", str(root), "--mode", mode,
                        "--categories", ",".join(args.categories), "--cache-dir", args.cache_dir,
-                       "--batches", str(args.batches), "--batch-size", str(args.batch_size)]
+                       "--batches", str(args.batches), "--batch-size", str(args.batch_size),
+                       "--crop-shift", str(args.crop_shift), "--crop-scale", str(args.crop_scale)]
                 procs.append(subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, text=True))
             for proc in procs:
                 out, _ = proc.communicate()
