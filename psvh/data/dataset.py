@@ -179,7 +179,8 @@ class R2N2Views(Dataset):
     def __init__(self, index: ModelIndex, image_size: int = 128, crop_shift: int = 0, crop_scale: float = 0.0,
                  background_prob: float = 0.0, backgrounds: list[np.ndarray] | None = None, seed: int = 0,
                  deterministic: bool = False, augment: ImageAugment | dict | None = None):
-        self.index, self.image_size, self.crop_shift, self.crop_scale = index, image_size, int(crop_shift), float(crop_scale)
+        self.index, self.image_size = index, image_size
+        self.crop_shift, self.crop_scale = int(crop_shift), float(crop_scale)
         self.augment = as_augment(augment)
         if self.augment is not None and deterministic:
             raise ValueError("image augmentation is for training items only; evaluation items "
