@@ -33,8 +33,8 @@ import torch
 from torch.utils.data import Dataset, Sampler
 
 from psvh.data.augment import ImageAugment, as_augment, recolour_object
-from psvh.data.crop_jitter import draw_jitter, jitter_pose, jitter_window
 from psvh.data.backgrounds import plain_background, procedural_background, random_crop
+from psvh.data.crop_jitter import draw_jitter, jitter_pose, jitter_window
 from psvh.data.r2n2 import ALPHA_THRESHOLD, ModelRecord, Problem, R2N2Error, load_model_views_or_problem
 from psvh.geometry import crop_intrinsics, r2n2_intrinsics, r2n2_pose
 
