@@ -10,6 +10,7 @@ import torch
 import torch.nn.functional as F
 
 from psvh.data.crop_jitter import draw_jitter, jitter_pose, jitter_window, window_fits
+from psvh.data.datamodule import R2N2DataModule
 from psvh.data.dataset import R2N2Views, build_index
 from psvh.data.generate import generate_dataset
 from psvh.data.r2n2 import scan_tree
@@ -112,11 +113,16 @@ def test_draw_jitter_ranges_and_no_draws_when_off():
 
 
 @pytest.fixture(scope="module")
-def chair_index(tmp_path_factory):
+def chair_root(tmp_path_factory):
     root = tmp_path_factory.mktemp("jitter") / "r2n2"
     generate_dataset(root, models_per_category=1, seed=5, workers=1, categories=["chair"], progress=False,
                      views=4)
-    records, _ = scan_tree(root, ["chair"])
+    return root
+
+
+@pytest.fixture(scope="module")
+def chair_index(chair_root):
+    records, _ = scan_tree(chair_root, ["chair"])
     index, _ = build_index(records, {"03001627": 0})
     return index
 
@@ -143,8 +149,16 @@ def test_jittered_items_keep_image_pose_and_voxels_consistent(chair_index):
     assert np.mean(stale) < np.mean(recalls) - 0.1
 
 
-def test_jitter_is_training_only_and_validated(chair_index):
+def test_jitter_is_training_only_and_validated(chair_root, chair_index):
     with pytest.raises(ValueError, match="crop_shift"):
         R2N2Views(chair_index, crop_shift=-1)
     plain = R2N2Views(chair_index)[1]
     assert torch.equal(R2N2Views(chair_index, crop_scale=0.0)[1]["image"], plain["image"])
+    # the data module jitters its train split only: val and test items are the plain centred crops
+    dm = R2N2DataModule(str(chair_root), ["chair"], crop_shift=8, crop_scale=0.2, background_prob=0.0,
+                        num_workers=0, splits="all", cache_dir=None)
+    dm.setup()
+    assert (dm.datasets["train"].crop_shift, dm.datasets["train"].crop_scale) == (8, 0.2)
+    for split in ("val", "test"):
+        assert (dm.datasets[split].crop_shift, dm.datasets[split].crop_scale) == (0, 0.0)
+        assert torch.equal(dm.datasets[split][1]["pose"], plain["pose"])
