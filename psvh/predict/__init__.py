@@ -4,7 +4,7 @@ Usage::
 
     python -m psvh.predict chair.jpg plane.png photos/ [--ckpt CKPT] [--out DIR] [--crop {auto,alpha,centre}]
                            [--bbox x0 y0 x1 y1] [--focal F] [--mesh-format obj[,glb,ply]] [--vertex-colors]
-                           [--locator PATH|none] [--no-grabcut] [--batch-size 16] [--threshold 0.4]
+                           [--locator PATH|none] [--no-grabcut] [--no-matte] [--batch-size 16] [--threshold 0.4]
                            [--category NAME] [--device auto]
 
 A folder argument stands for the ``*.png``/``*.jpg``/``*.jpeg`` files in it. ``--ckpt`` defaults to the
@@ -32,7 +32,9 @@ Which square (``crop_method`` in ``NAME_pose.json``; :mod:`psvh.predict.autocrop
   alpha > 127, the training silhouettes' rule); else ``locator``: the object locator trained beside the
   checkpoint (:mod:`psvh.predict.locator`; ``--locator PATH`` another) looks at the whole image padded to a
   square, then in the square with R2N2's margin around the largest component it found, whose silhouette seeds
-  GrabCut (:mod:`psvh.predict.grabcut`; ``--no-grabcut`` keeps the silhouette's box). Without a locator,
+  GrabCut (:mod:`psvh.predict.grabcut`; ``--no-grabcut`` keeps the silhouette's box); the cut is also the
+  photo's matte: outside it the photo is made white before the square is cut out, as an image with alpha is
+  composited on white (``matted`` in ``NAME_pose.json``; ``--no-matte`` keeps the background). Without a locator,
   images without alpha get ``centre``, and the command says how to train one. ``--locator none``:
   ``silhouette`` instead, S-Net on square windows of several sizes (the whole image padded to a square, and
   squares of 1, 0.7, 0.5, 0.35 × the shorter side on a grid of stride ≤ a third of their side, each resized
@@ -65,9 +67,11 @@ Outputs per image ``NAME`` (file stem made path-safe, ``_2``, ``_3`` ... for rep
 ``NAME.binvox``         V⁺ ≥ threshold, header translate −0.5, scale 1 (the unit grid)
 ``NAME_voxels.npy``     float32 (32, 32, 32) V⁺ probabilities indexed [x, y, z]
 ``NAME_silhouette.png`` S-Net probability, 8-bit grey 128²
+``NAME_input.png``      the 128² network input as the nets saw it (the square, matted where it was)
 ``NAME_pose.json``      Euler angles (deg), 6-D pose, R, t (grid units), K, ``crop_box`` (the square),
                         ``crop_method`` (alpha, silhouette, bbox or centre), ``object_box`` (the box the square
-                        was made around; null for centre), ``bbox`` (the ``--bbox`` given)
+                        was made around; null for centre), ``bbox`` (the ``--bbox`` given), ``matted``
+                        (the background outside the object's matte made white)
 ``predictions.rrd``     Rerun recording of all images (``rerun predictions.rrd``), with the photo and the chosen
                         square and object box drawn on it (``input``, ``input/crop``); skipped, with a warning,
                         where rerun-sdk is not installed (e.g. a GPU node that only has torch)
@@ -76,8 +80,9 @@ Crop benchmark
 --------------
 ``python -m psvh.predict.crop_bench --ckpt CKPT [--objects 80 --views 4 --out DIR]`` pastes test views small
 and off-centre on held-out natural photos, reconstructs them with the automatic crop and compares the mean IoU
-with the same views centred at R2N2's scale on the same background photo (the headline ratio), and with them
-centred as in evaluation (:mod:`psvh.predict.crop_bench`).
+with the same views centred at R2N2's scale on the same background photo (the headline ratio), with those
+through the same automatic crop (and its matte), and with them centred as in evaluation
+(:mod:`psvh.predict.crop_bench`).
 
 Modules
 -------
@@ -95,15 +100,16 @@ Frames, voxel axes and the pose convention are those of :mod:`psvh.geometry` (``
 from psvh.predict.checkpoint import NO_MODEL, default_checkpoint
 from psvh.predict.cli import main
 from psvh.predict.images import (CROP_METHODS, IMAGE_SUFFIXES, INPUT_SIZE, ImageError, Photo, Prepared, expand_inputs,
-                                 load_image, prepare, read_photo, square_box, to_rgb_on_white, training_intrinsics)
+                                 load_image, matte_on_white, prepare, read_photo, square_box, to_rgb_on_white,
+                                 training_intrinsics)
 from psvh.predict.prediction import Prediction, probabilities_to_mesh, sample_vertex_colors
 from psvh.predict.reconstruct import CROPS, crop_photos, predict_images, predict_step, safe_names
-from psvh.predict.writers import (MESH_FORMATS, BinvoxWriter, MeshWriter, ObjWriter, PoseJsonWriter, RerunWriter,
-                                  SilhouettePngWriter, VoxelNpyWriter, Writer, default_writers, to_uint8)
+from psvh.predict.writers import (MESH_FORMATS, BinvoxWriter, InputPngWriter, MeshWriter, ObjWriter, PoseJsonWriter,
+                                  RerunWriter, SilhouettePngWriter, VoxelNpyWriter, Writer, default_writers, to_uint8)
 
 __all__ = ["CROPS", "CROP_METHODS", "IMAGE_SUFFIXES", "INPUT_SIZE", "MESH_FORMATS", "NO_MODEL", "BinvoxWriter",
-           "ImageError", "MeshWriter", "ObjWriter", "Photo", "PoseJsonWriter", "Prediction", "Prepared", "RerunWriter",
-           "SilhouettePngWriter", "VoxelNpyWriter", "Writer", "crop_photos", "default_checkpoint", "default_writers",
-           "expand_inputs", "load_image", "main", "predict_images", "predict_step", "prepare",
-           "probabilities_to_mesh", "read_photo", "safe_names", "sample_vertex_colors", "square_box",
-           "to_rgb_on_white", "to_uint8", "training_intrinsics"]
+           "ImageError", "InputPngWriter", "MeshWriter", "ObjWriter", "Photo", "PoseJsonWriter", "Prediction",
+           "Prepared", "RerunWriter", "SilhouettePngWriter", "VoxelNpyWriter", "Writer", "crop_photos",
+           "default_checkpoint", "default_writers", "expand_inputs", "load_image", "main", "matte_on_white",
+           "predict_images", "predict_step", "prepare", "probabilities_to_mesh", "read_photo", "safe_names",
+           "sample_vertex_colors", "square_box", "to_rgb_on_white", "to_uint8", "training_intrinsics"]

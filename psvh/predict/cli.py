@@ -44,6 +44,9 @@ def _parser() -> argparse.ArgumentParser:
                              "cluttered backgrounds)")
     parser.add_argument("--no-grabcut", dest="grabcut", action="store_false",
                         help="--crop auto: the locator's box as its silhouette gives it, without GrabCut's sharpening")
+    parser.add_argument("--no-matte", dest="matte", action="store_false",
+                        help="--crop auto: keep the photo's background (default: white outside GrabCut's cut of the "
+                             "object the locator found)")
     parser.add_argument("--mesh-format", default="obj", metavar="FMT[,FMT]",
                         help=f"surface file formats, comma-separated from {','.join(MESH_FORMATS)} (default: obj)")
     parser.add_argument("--vertex-colors", action="store_true",
@@ -147,14 +150,15 @@ def main(argv: list[str] | None = None) -> int:
     result = predict_images(paths, model, out_dir, hull=hull, refine=stage != "coarse", bbox=args.bbox,
                             focal=args.focal, crop=crop, batch_size=args.batch_size, threshold=args.threshold,
                             category=category, device=device, mesh_formats=mesh_formats,
-                            vertex_colors=args.vertex_colors, locator=locator, grabcut=args.grabcut)
+                            vertex_colors=args.vertex_colors, locator=locator, grabcut=args.grabcut,
+                            matte=args.matte)
     for name, info in result["written"].items():
         print(f"  {name}: {info['faces']} faces, {info['voxels']} voxels ≥ {args.threshold}, crop "
               f"{info['crop']} {info['crop_box']}  ({info['source']})")
     meshes = " ".join(f".{f}" for f in dict.fromkeys(mesh_formats))
     print(f"wrote {len(result['written'])} of {len(paths)} reconstructions to {out_dir} in "
           f"{time.perf_counter() - started:.1f} s (per image: {meshes} .binvox _voxels.npy _silhouette.png "
-          f"_pose.json; all: {'predictions.rrd' if result['rrd'] else 'no .rrd, rerun-sdk absent'})")
+          f"_input.png _pose.json; all: {'predictions.rrd' if result['rrd'] else 'no .rrd, rerun-sdk absent'})")
     if result["failed"]:
         print(f"{len(result['failed'])} failed: " + ", ".join(result["failed"]), file=sys.stderr)
         return 1

@@ -4,7 +4,7 @@ Usage::
 
     python -m psvh.predict.crop_bench --ckpt CKPT [--objects 80] [--views 4] [--out DIR] [--frame 400 300]
                                       [--max-area 0.25] [--seed 0] [--batch-size 16] [--device auto]
-                                      [--locator PATH] [--centre-offset DX DY] [--no-grabcut]
+                                      [--locator PATH] [--centre-offset DX DY] [--no-grabcut] [--no-matte]
 
 Test views come from the data the checkpoint's stored config points at (its ``data``, or ``test_data`` merged
 over it, as :func:`psvh.pipeline.evaluation_datamodule` evaluates): ``--objects`` test models spread evenly over
@@ -24,6 +24,9 @@ measured five ways, IoU of V⁺ (V for a coarse checkpoint) at 0.4 against the G
   seen in training), saved as JPEG (quality 95, so no alpha) and reconstructed by the predict path with the
   automatic crop (:func:`psvh.predict.reconstruct.predict_images`, ``crop="auto"``: the object locator trained
   beside the checkpoint, :mod:`psvh.predict.locator`, or ``--locator``; S-Net's window search without one);
+* ``pasted_centred_auto``: the reference's photos through the automatic crop as ``auto_crop`` runs it (so with
+  its matte), so that ``auto_crop / pasted_centred_auto`` is what the small, off-centre framing costs the same
+  pipeline;
 * ``centre_crop``: the same photos with the largest centred square (``--crop centre``), what the crop buys;
 * ``oracle_box``: the same photos cropped around the box where the object was pasted, as the automatic crop
   crops around the box it finds (:func:`psvh.predict.autocrop.margin_squares`): what a perfect box would give,
@@ -33,10 +36,13 @@ measured five ways, IoU of V⁺ (V for a coarse checkpoint) at 0.4 against the G
 ``--centre-offset DX DY`` sets where the square around a box (found or oracle) is centred, in units of the
 box's longer side (default :data:`psvh.data.r2n2.R2N2_CENTRE_OFFSET`, as ``python -m psvh.predict`` crops;
 ``0 0`` centres the box). ``--no-grabcut`` keeps the locator's box as its silhouette gives it
-(:mod:`psvh.predict.grabcut`: by default GrabCut sharpens it).
+(:mod:`psvh.predict.grabcut`: by default GrabCut sharpens it); ``--no-matte`` keeps the photo's background
+around the object (by default the automatic crop makes it white outside GrabCut's cut,
+:func:`psvh.predict.reconstruct.crop_photos`).
 
 The photos are deterministic per ``--seed``. ``DIR/crop_bench.json`` holds the five means, ``ratio`` =
-auto_crop / pasted_centred (the headline), ``ratio_white`` = auto_crop / centred (which also counts the
+auto_crop / pasted_centred (the headline), ``ratio_same_pipeline`` = auto_crop / pasted_centred_auto,
+``ratio_white`` = auto_crop / centred (which also counts the
 background's effect), per-category means, how each crop was chosen, how close the found object box came to the
 pasted one (box IoU, share within 4 px), per-image rows, the CPU (its model name, :func:`psvh.precision.cpu_name`) and the timings (with
 ``search_seconds_per_photo``: the auto crop's predict path less the centred square's, per photo);
@@ -68,7 +74,7 @@ from psvh.predict.writers import Writer
 
 THRESHOLD = 0.4
 RESULT_NAME = "crop_bench.json"
-WAYS = ("centred", "pasted_centred", "auto_crop", "centre_crop", "oracle_box")
+WAYS = ("centred", "pasted_centred", "auto_crop", "centre_crop", "oracle_box", "pasted_centred_auto")
 
 
 def spread(total: int, n: int) -> np.ndarray:
@@ -85,7 +91,7 @@ class Collector(Writer):
     def write(self, name, prediction) -> None:
         prep = prediction.prep
         self.seen[name] = {"probs": prediction.probs, "crop_method": prep.crop_method, "object_box": prep.object_box,
-                           "crop_box": prep.crop_box}
+                           "crop_box": prep.crop_box, "matted": prep.matted}
 
 
 def _iou(probs: np.ndarray, voxels: torch.Tensor) -> float:
@@ -123,8 +129,11 @@ def summarise(rows: list[dict]) -> dict:
             **{f"iou_{way}": means[way] for way in WAYS},
             "ratio": means["auto_crop"] / means["pasted_centred"] if means["pasted_centred"] else None,
             "ratio_white": means["auto_crop"] / means["centred"] if means["centred"] else None,
+            "ratio_same_pipeline": (means["auto_crop"] / means["pasted_centred_auto"]
+                                    if means["pasted_centred_auto"] else None),
             "ratio_oracle_box": means["oracle_box"] / means["pasted_centred"] if means["pasted_centred"] else None,
             "per_category": _per_category(rows), "crop_methods": methods,
+            "matted": sum(bool(r.get("matted")) for r in rows),
             "box_iou_mean": _mean(r["box_iou"] for r in rows), "within_4px": _mean(float(r["within_4px"]) for r in rows),
             "area_fraction_mean": _mean(r["area_fraction"] for r in rows)}
 
@@ -140,12 +149,14 @@ def _groups(categories: list[int], heads: int) -> dict[int | None, list[int]]:
 def run_crop_bench(ckpt: str | Path, out: str | Path, *, objects: int = 80, views: int = 4,
                    frame: tuple[int, int] = (400, 300), max_area: float = 0.25, seed: int = 0, batch_size: int = 16,
                    device: str | torch.device = "cpu", locator: str | Path | None = None,
-                   centre_offset: tuple[float, float] = R2N2_CENTRE_OFFSET, grabcut: bool = True) -> dict:
+                   centre_offset: tuple[float, float] = R2N2_CENTRE_OFFSET, grabcut: bool = True,
+                   matte: bool = True) -> dict:
     """The benchmark of the module docstring on checkpoint ``ckpt``, into folder ``out``; returns (and writes
     to ``out/crop_bench.json``) the summary. ``frame``: (W, H) of the photos in pixels. ``locator``: the object
     locator's ``final.ckpt`` the automatic crop uses (:mod:`psvh.predict.locator`); None: S-Net's window search.
     ``centre_offset``: where the square around a box is centred (:func:`psvh.predict.autocrop.margin_squares`);
-    ``grabcut``: the locator's box sharpened by GrabCut (:func:`psvh.predict.locator.locate_photo`)."""
+    ``grabcut``: the locator's box sharpened by GrabCut (:func:`psvh.predict.locator.locate_photo`); ``matte``:
+    the auto crop's photo made white outside GrabCut's cut (:func:`psvh.predict.reconstruct.crop_photos`)."""
     from psvh.data.backgrounds import load_backgrounds
     from psvh.model import load_model
     from psvh.pipeline import evaluation_datamodule, prepared_datamodule
@@ -208,20 +219,20 @@ def run_crop_bench(ckpt: str | Path, out: str | Path, *, objects: int = 80, view
     quiet.setLevel(logging.ERROR)                                    # fallbacks are counted, not printed
     try:
         for way, crop, files in (("pasted_centred", "centre", references), ("auto_crop", "auto", paths),
-                                 ("centre_crop", "centre", paths)):
+                                 ("centre_crop", "centre", paths), ("pasted_centred_auto", "auto", references)):
             way_started = time.perf_counter()
             for category, members in groups.items():
                 collector = Collector()
                 predict_images([files[n] for n in members], model, out / "predict", hull=hull, refine=refine,
                                crop=crop, batch_size=batch_size, threshold=THRESHOLD, category=category,
                                device=device, progress=False, writers=[collector], locator=locator_net,
-                               centre_offset=centre_offset, grabcut=grabcut)
+                               centre_offset=centre_offset, grabcut=grabcut, matte=matte)
                 for n in members:
                     seen = collector.seen[rows[n]["name"]]
                     rows[n][f"iou_{way}"] = _iou(seen["probs"], voxels[n])
                     if way == "auto_crop":
                         rows[n].update(crop_method=seen["crop_method"], object_box=seen["object_box"],
-                                       crop_box=seen["crop_box"])
+                                       crop_box=seen["crop_box"], matted=seen["matted"])
             seconds[way] = time.perf_counter() - way_started
     finally:
         quiet.setLevel(level)
@@ -229,7 +240,8 @@ def run_crop_bench(ckpt: str | Path, out: str | Path, *, objects: int = 80, view
                "refined": refine, "data_root": str(data.root), "test_split": data.test_split,
                "test_background": data.test_background, "frame": [width, height], "max_area": max_area,
                "seed": seed, "threshold": THRESHOLD, "locator": None if locator is None else str(locator),
-               "centre_offset": [float(v) for v in centre_offset], "grabcut": bool(grabcut), **summarise(rows),
+               "centre_offset": [float(v) for v in centre_offset], "grabcut": bool(grabcut), "matte": bool(matte),
+               **summarise(rows),
                "cpu": cpu_name(), "device": str(device), "torch": torch.__version__,
                "seconds": round(time.perf_counter() - started, 1),
                # what the automatic crop's search adds per photo: the same photos' predict path with the centred square
@@ -252,11 +264,14 @@ def format_table(s: dict) -> str:
         f"  centred at R2N2 scale on the same background  {f(s['iou_pasted_centred'])}   (the reference)",
         f"  pasted, auto crop                             {f(s['iou_auto_crop'])}   ratio {f(s['ratio'])}",
         f"  pasted, centred square                        {f(s['iou_centre_crop'])}",
+        f"  centred at R2N2 scale, through the auto crop  {f(s['iou_pasted_centred_auto'])}   auto crop ratio "
+        f"{f(s['ratio_same_pipeline'])}",
         f"  pasted, cropped around the pasted box (oracle) {f(s['iou_oracle_box'])}   ratio "
         f"{f(s['ratio_oracle_box'])}   (square centre offset {s['centre_offset']} of the box's longer side)",
         f"  centred on the test background, as evaluated  {f(s['iou_centred'])}   auto crop ratio "
         f"{f(s['ratio_white'])}",
-        f"  auto crop: {methods}; object box IoU {f(s['box_iou_mean'])}, {s['within_4px']:.0%} within 4 px",
+        f"  auto crop: {methods}, {s['matted']} matted; object box IoU {f(s['box_iou_mean'])}, "
+        f"{s['within_4px']:.0%} within 4 px",
         f"  {s['cpu']}, {s['device']}, {s['seconds']} s; the auto crop adds {s['search_seconds_per_photo']:.3f} s "
         "per photo"])
 
@@ -280,6 +295,8 @@ def main(argv: list[str] | None = None) -> int:
                         "trained beside the checkpoint, if any, else S-Net's window search; none: the search)")
     parser.add_argument("--no-grabcut", dest="grabcut", action="store_false",
                         help="the locator's box as its silhouette gives it, without GrabCut's sharpening")
+    parser.add_argument("--no-matte", dest="matte", action="store_false",
+                        help="keep the photo's background around the object (default: white outside GrabCut's cut)")
     args = parser.parse_args(argv)
     if min(args.objects, args.views, args.batch_size) < 1 or not 0 < args.max_area <= 1 or min(args.frame) < 16:
         print("error: need --objects, --views, --batch-size ≥ 1, 0 < --max-area ≤ 1, --frame ≥ 16 px", file=sys.stderr)
@@ -305,7 +322,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         summary = run_crop_bench(ckpt, out, objects=args.objects, views=args.views, frame=tuple(args.frame),
                                  max_area=args.max_area, seed=args.seed, batch_size=args.batch_size, device=device,
-                                 locator=locator, centre_offset=tuple(args.centre_offset), grabcut=args.grabcut)
+                                 locator=locator, centre_offset=tuple(args.centre_offset), grabcut=args.grabcut,
+                                 matte=args.matte)
     except CheckpointError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

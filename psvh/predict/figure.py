@@ -14,8 +14,8 @@ The photos are reconstructed by :func:`psvh.predict.cli.main` itself (``--ckpt``
 1. the photo (EXIF orientation applied, transparency on white), scaled to fit with the square fed to the
    network (``crop_box`` of ``NAME_pose.json``, original pixels, x1/y1 exclusive) drawn in :data:`BOX_RGB`;
    where the square reaches outside the photo the cell shows that part white;
-2. the 128² network input, recomputed from the photo and that square by the pipeline's own crop
-   (:func:`psvh.predict.images.square_crop`), enlarged nearest-neighbour;
+2. the 128² network input as the nets saw it, ``NAME_input.png`` (the square, matted where the automatic crop
+   matted it), enlarged nearest-neighbour;
 3. S-Net's silhouette, ``NAME_silhouette.png`` (probability as grey: 1 white), enlarged nearest-neighbour;
 4. ``NAME.obj`` (the surface at ``--threshold``, unit-grid frame) rendered by :func:`psvh.data.render.render_views`,
    flat-shaded light grey, composited on white: the R2N2 camera of :mod:`psvh.geometry` (degrees; azimuth
@@ -45,7 +45,7 @@ from PIL import Image, ImageDraw, ImageFont
 
 from psvh.geometry import R2N2_DISTANCE_SCALE
 from psvh.io import atomic_write_bytes
-from psvh.predict.images import INPUT_SIZE, expand_inputs, read_photo, square_crop
+from psvh.predict.images import INPUT_SIZE, expand_inputs, read_photo
 from psvh.predict.reconstruct import CROPS, safe_names
 
 BOX_RGB = (230, 30, 60)      # the crop square on the photo
@@ -137,14 +137,15 @@ def mesh_cell(mesh, size: int, azimuth: float = 45.0, elevation: float = 25.0,
 
 def row_cells(folder: Path, name: str, size: int, azimuth: float = 45.0, elevation: float = 25.0,
               distance_ratio: float | None = None) -> list[Image.Image]:
-    """The four cells of output ``name`` in ``folder`` (``NAME_pose.json``, ``NAME_silhouette.png``,
-    ``NAME.obj``, and the photo its ``source`` names)."""
+    """The four cells of output ``name`` in ``folder`` (``NAME_pose.json``, ``NAME_input.png``,
+    ``NAME_silhouette.png``, ``NAME.obj``, and the photo its ``source`` names)."""
     import trimesh
 
     record = json.loads((folder / f"{name}_pose.json").read_text())
     photo = read_photo(record["source"]).rgb
-    network_input = square_crop(photo, record["crop_box"], keep=record["bbox"])  # as images.prepare does
-    with Image.open(folder / f"{name}_silhouette.png") as silhouette:
+    with Image.open(folder / f"{name}_input.png") as network_input, \
+            Image.open(folder / f"{name}_silhouette.png") as silhouette:
+        network_input.load()
         silhouette.load()
     mesh = trimesh.load(folder / f"{name}.obj", file_type="obj", force="mesh")
     return [photo_cell(photo, record["crop_box"], size), enlarged(network_input, size), enlarged(silhouette, size),

@@ -1,4 +1,5 @@
-"""The object box sharpened by GrabCut: the locator's blurred silhouette seeds OpenCV's ``cv2.grabCut``.
+"""The object box sharpened, and the object cut out, by GrabCut: the locator's blurred silhouette seeds OpenCV's
+``cv2.grabCut``.
 
 The object locator (:mod:`psvh.predict.locator`) knows roughly where the object is, but its silhouette in the
 square around the object is soft at the edges: thin parts (wings, legs) fade out and nearby background bleeds
@@ -7,18 +8,22 @@ in, so the box of ``p > 0.5`` is off by several pixels per edge (README: the box
 with the net's probabilities, it puts the box's edges on the object's (the CNN-then-GrabCut combination of
 weakly-supervised segmentation).
 
-What this module owns is the seeding and the box: pixels with ``p > threshold`` start as probable object, those
-above ``sure`` as certain object, the rest as probable background, and everything farther than ``keep`` × the
-seed box's longer side from that box as certain background; GrabCut runs ``iterations`` times on the square
-resized to ``size``² (bicubic, as the network input is made); the box is that of the largest connected
-component of what it calls object, mapped back to original pixels. The cut itself is OpenCV's, its random
-k-means start seeded before each cut, so a photo's box does not depend on the photos cut before it.
+What this module owns is the seeding, the box and the matte: pixels with ``p > threshold`` start as probable
+object, those above ``sure`` as certain object, the rest as probable background, and everything farther than
+``keep`` × the seed box's longer side from that box as certain background; GrabCut runs ``iterations`` times on
+the square resized to ``size``² (bicubic, as the network input is made); the box is that of the largest
+connected component of what it calls object, mapped back to original pixels (:func:`grabcut_cut`), and that
+component, resized to the square in original pixels, is the object's alpha matte (:meth:`Cut.alpha`: the
+automatic crop makes the photo white outside it). The cut itself is OpenCV's, its random k-means start seeded
+before each cut, so a photo's box does not depend on the photos cut before it.
 
 Boxes and squares are ``[x0, y0, x1, y1]`` in integer pixels, x1/y1 exclusive (:mod:`psvh.predict.autocrop`);
 probabilities (S, S) on the network's S² input of the square, row = y, column = x.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 from PIL import Image
@@ -58,12 +63,37 @@ def grabcut_mask(rgb: np.ndarray, probs: np.ndarray, *, iterations: int = ITERAT
     return (mask == cv2.GC_FGD) | (mask == cv2.GC_PR_FGD)
 
 
-def grabcut_box(image: Image.Image, square, probs: np.ndarray, size: int = SIZE, **options) -> list[int] | None:
-    """The object box in original pixels of the RGB ``image``: its ``square`` (original pixels; white outside
-    the image) resized to ``size``², cut by :func:`grabcut_mask` seeded with ``probs`` (S, S) (the net's
-    probabilities of that square, resized bilinearly to ``size``²), the largest connected component's box
-    (pieces closer than ``2·BRIDGE_PX`` pixels of the S² input joined), clipped to the image. None where
-    GrabCut leaves no object pixel inside the image. ``options``: :func:`grabcut_mask`'s keywords."""
+@dataclass
+class Cut:
+    """What :func:`grabcut_cut` cut: ``box`` the object box in original pixels (clipped to the image),
+    ``square`` the square it was cut in (original pixels; may extend beyond the image) and ``mask`` (size, size)
+    bool, the cut's largest component on that square resized to size²."""
+
+    box: list[int]
+    square: list[int]
+    mask: np.ndarray
+
+    def alpha(self, width: int, height: int) -> np.ndarray:
+        """(height, width) uint8 alpha matte of the object in the ``width`` × ``height`` image the cut was made
+        in: the mask resized to the square's side in original pixels (bilinear, so edges are anti-aliased as a
+        rendering's alpha is), 0 outside the square."""
+        x0, y0, x1, y1 = (int(v) for v in self.square)
+        side = x1 - x0
+        soft = np.asarray(Image.fromarray(self.mask.astype(np.uint8) * 255).resize(
+            (side, side), Image.Resampling.BILINEAR))
+        alpha = np.zeros((height, width), np.uint8)
+        ix0, iy0, ix1, iy1 = max(x0, 0), max(y0, 0), min(x1, width), min(y1, height)
+        if ix0 < ix1 and iy0 < iy1:
+            alpha[iy0:iy1, ix0:ix1] = soft[iy0 - y0:iy1 - y0, ix0 - x0:ix1 - x0]
+        return alpha
+
+
+def grabcut_cut(image: Image.Image, square, probs: np.ndarray, size: int = SIZE, **options) -> Cut | None:
+    """The object in the RGB ``image``, cut in its ``square`` (original pixels; white outside the image)
+    resized to ``size``² by :func:`grabcut_mask` seeded with ``probs`` (S, S) (the net's probabilities of that
+    square, resized bilinearly to ``size``²): the largest connected component of the cut (pieces closer than
+    ``2·BRIDGE_PX`` pixels of the S² input joined) and its box, clipped to the image. None where GrabCut leaves
+    no object pixel inside the image. ``options``: :func:`grabcut_mask`'s keywords."""
     probs = np.asarray(probs, np.float32)
     rgb = np.asarray(square_crop(image, square, size))
     seed = np.asarray(Image.fromarray(probs).resize((size, size), Image.Resampling.BILINEAR))
@@ -72,5 +102,12 @@ def grabcut_box(image: Image.Image, square, probs: np.ndarray, size: int = SIZE,
     boxes, found = mask_boxes(cut[None])
     if not found[0]:
         return None
-    box = input_to_original(boxes, np.asarray(square, np.int64)[None], np.array([image.size]), size)[0]
-    return box.tolist() if (box[2:] > box[:2]).all() else None
+    square = np.asarray(square, np.int64)
+    box = input_to_original(boxes, square[None], np.array([image.size]), size)[0]
+    return Cut(box.tolist(), square.tolist(), cut) if (box[2:] > box[:2]).all() else None
+
+
+def grabcut_box(image: Image.Image, square, probs: np.ndarray, size: int = SIZE, **options) -> list[int] | None:
+    """The box of :func:`grabcut_cut` (None where it cuts nothing): the object box in original pixels."""
+    cut = grabcut_cut(image, square, probs, size, **options)
+    return None if cut is None else cut.box

@@ -54,6 +54,15 @@ def to_rgb_on_white(image: Image.Image) -> Image.Image:
     return image.convert("RGB")
 
 
+def matte_on_white(rgb: Image.Image, alpha: np.ndarray) -> Image.Image:
+    """The RGB image ``rgb`` with ``alpha`` (H, W) uint8 as its alpha channel, composited on plain white
+    (:func:`to_rgb_on_white`): a photo's background removed where a matte of its object is known."""
+    alpha = np.asarray(alpha, np.uint8)
+    if alpha.shape != (rgb.size[1], rgb.size[0]):
+        raise ValueError(f"alpha must be (H, W) = {(rgb.size[1], rgb.size[0])}, got {alpha.shape}")
+    return to_rgb_on_white(Image.merge("RGBA", (*rgb.convert("RGB").split(), Image.fromarray(alpha, "L"))))
+
+
 def square_box(width: int, height: int, bbox: tuple[int, int, int, int] | None) -> tuple[int, int, int]:
     """Top-left ``(x0, y0)`` and side ``s`` of the square crop, in original pixels (may extend outside the
     image only for a ``bbox`` ``(x0, y0, x1, y1)``, x1/y1 exclusive, which is padded symmetrically to a square)."""
@@ -76,8 +85,10 @@ class Prepared:
     128² image (pixels); crop_box: [x0, y0, x1, y1] of the square in original pixels; size: original (W, H);
     bbox: the ``bbox`` given, or None; crop_method: how the square was chosen (one of :data:`CROP_METHODS`);
     object_box: the object's box in original pixels the square was made around (the ``bbox``, or the alpha /
-    silhouette box; None for ``centre``); preview: uint8 (h, w, 3) copy of the photo, longer side ≤
-    :data:`PREVIEW_SIDE`, ``preview_scale`` = its width / W (None: not kept). Boxes: x1/y1 exclusive."""
+    silhouette box; None for ``centre``); matted: the photo's background was replaced by white outside a matte of
+    its object before cropping (the automatic crop's, :func:`psvh.predict.reconstruct.crop_photos`); preview:
+    uint8 (h, w, 3) copy of the photo, longer side ≤ :data:`PREVIEW_SIDE`, ``preview_scale`` = its width / W
+    (None: not kept). Boxes: x1/y1 exclusive."""
 
     image: torch.Tensor
     K: torch.Tensor
@@ -86,6 +97,7 @@ class Prepared:
     bbox: list[int] | None = field(default=None)
     crop_method: str = "centre"
     object_box: list[int] | None = None
+    matted: bool = False
     preview: np.ndarray | None = field(default=None, repr=False, compare=False)
     preview_scale: float = 1.0
 
@@ -173,7 +185,7 @@ def prepare(photo: Photo, bbox: tuple[int, int, int, int] | None = None, focal: 
     preview, scale = photo.preview()
     return Prepared(torch.from_numpy(np.ascontiguousarray(array.transpose(2, 0, 1))), K.float(),
                     [x0, y0, x0 + s, y0 + s], (width, height), given, "centre" if given is None else "bbox", given,
-                    preview, scale)
+                    preview=preview, preview_scale=scale)
 
 
 def load_image(path: str | os.PathLike, bbox: tuple[int, int, int, int] | None = None,

@@ -161,17 +161,26 @@ def locate_photo(net: nn.Module, rgb, device: str | torch.device = "cpu", grabcu
     """The object box of the PIL RGB image ``rgb`` by the locator ``net`` (module docstring): a
     :class:`psvh.predict.window_search.Found` (``box`` None where no pixel of the padded photo is above 0.5).
     With ``grabcut``, the second look's box is GrabCut's cut seeded by the net's silhouette there
-    (:func:`psvh.predict.grabcut.grabcut_box`; README: the box), else the silhouette's own."""
+    (:func:`psvh.predict.grabcut.grabcut_cut`; README: the box), else the silhouette's own; ``alpha`` is that
+    cut as the object's alpha matte (None without GrabCut, or where it cut nothing)."""
     from psvh.predict import window_search
-    from psvh.predict.grabcut import grabcut_box
+    from psvh.predict.grabcut import grabcut_cut
 
     def probabilities(windows: np.ndarray) -> np.ndarray:
         with torch.inference_mode():
             logits = net(window_search.window_images(rgb, windows).to(device))
             return torch.sigmoid(logits.float())[:, 0].cpu().numpy()
 
-    sharpen = (lambda square, silhouette: grabcut_box(rgb, square, silhouette)) if grabcut else None
-    return window_search.search_object_box(*rgb.size, probabilities, scales=(), sharpen=sharpen)
+    cuts = []
+
+    def sharpen(square: np.ndarray, silhouette: np.ndarray) -> list[int] | None:
+        cuts.append(grabcut_cut(rgb, square, silhouette))
+        return None if cuts[-1] is None else cuts[-1].box
+
+    found = window_search.search_object_box(*rgb.size, probabilities, scales=(), sharpen=sharpen if grabcut else None)
+    if cuts and cuts[-1] is not None and found.box == cuts[-1].box:
+        found.alpha = cuts[-1].alpha(*rgb.size)
+    return found
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -111,12 +111,15 @@ def window_scores(silhouettes: np.ndarray, fill: float = R2N2_FILL,
 @dataclass
 class Found:
     """What :func:`search_object_box` found: ``box`` the object box in original pixels (None: no window had a
-    silhouette), ``window`` the best window, ``score`` its score, ``windows`` how many S-Net looked at."""
+    silhouette), ``window`` the best window, ``score`` its score, ``windows`` how many S-Net looked at;
+    ``alpha`` (H, W) uint8, the object's alpha matte in original pixels where the search cut one out
+    (:func:`psvh.predict.locator.locate_photo`), else None."""
 
     box: list[int] | None
     window: list[int] | None
     score: float
     windows: int
+    alpha: np.ndarray | None = None
 
 
 def search_object_box(width: int, height: int, silhouettes_of: Callable[[np.ndarray], np.ndarray], *,

@@ -9,6 +9,7 @@ Per image ``NAME`` in ``out_dir`` (every file written atomically, :mod:`psvh.io`
 - :class:`BinvoxWriter`: ``NAME.binvox``, ``probs ≥ threshold``, header translate −0.5, scale 1 (the unit grid);
 - :class:`VoxelNpyWriter`: ``NAME_voxels.npy``, float32 (D, D, D) probabilities indexed [x, y, z];
 - :class:`SilhouettePngWriter`: ``NAME_silhouette.png``, S-Net's probability, 8-bit grey 128²;
+- :class:`InputPngWriter`: ``NAME_input.png``, the 128² network input as the nets saw it (cropped, matted);
 - :class:`PoseJsonWriter`: ``NAME_pose.json``, Euler angles (deg), 6-D pose, R, t (grid units), K, crop box, how
   it was chosen (``crop_method``) and the object box it was made around;
 - :class:`RerunWriter`: ``predictions.rrd``, all images in one Rerun recording, renamed into place on close.
@@ -132,16 +133,30 @@ def pose_record(prediction: Prediction, threshold: float) -> dict:
     """The contents of ``NAME_pose.json``: camera, crop and what ``threshold`` keeps, as plain JSON values.
     ``crop_box``: the square fed to the network, ``crop_method`` how it was chosen (alpha, silhouette, bbox,
     centre), ``object_box`` the box it was made around (None for centre), ``bbox`` the ``--bbox`` given; all in
-    original pixels, x1/y1 exclusive."""
+    original pixels, x1/y1 exclusive; ``matted``: the background outside the object's matte was made white."""
     prep, pose = prediction.prep, prediction.pose
     mesh = prediction.mesh(threshold)
     return {"source": str(prediction.source), "euler_deg": [float(a) * 360.0 for a in pose[:3]],
             "euler_convention": "R = Rz(θ3)·Rx(θ2)·Ry(θ1), camera x right, y down, z forward (psvh.geometry)",
             "pose": [float(x) for x in pose], "R": prediction.R.tolist(), "t": prediction.t.tolist(),
             "K": prep.K.tolist(), "crop_box": prep.crop_box, "crop_method": prep.crop_method,
-            "object_box": prep.object_box, "bbox": prep.bbox, "image_size": list(prep.size),
+            "object_box": prep.object_box, "bbox": prep.bbox, "matted": bool(prep.matted),
+            "image_size": list(prep.size),
             "threshold": threshold, "occupied_voxels": int(prediction.occupied(threshold).sum()),
             "faces": 0 if mesh is None else int(len(mesh.faces))}
+
+
+class InputPngWriter(Writer):
+    """``NAME_input.png``: the network input (the prepared 128² RGB in [0, 1], after crop and matte) as 8-bit
+    RGB."""
+
+    def __init__(self, out_dir: str | os.PathLike):
+        self.out_dir = Path(out_dir)
+
+    def write(self, name: str, prediction: Prediction) -> None:
+        buffer = io.BytesIO()
+        Image.fromarray(to_uint8(prediction.prep.image.numpy().transpose(1, 2, 0))).save(buffer, format="PNG")
+        atomic_write_bytes(self.out_dir / f"{name}_input.png", buffer.getvalue())
 
 
 class PoseJsonWriter(Writer):
@@ -212,13 +227,13 @@ class RerunWriter(Writer):
 
 def default_writers(out_dir: str | os.PathLike, threshold: float, mesh_formats=("obj",),
                     vertex_colors: bool = False) -> list[Writer]:
-    """The five per-image writers (the mesh in ``mesh_formats``, :class:`MeshWriter`) and, where rerun-sdk is
+    """The six per-image writers (the mesh in ``mesh_formats``, :class:`MeshWriter`) and, where rerun-sdk is
     installed, :class:`RerunWriter` into ``out_dir/predictions.rrd`` (else a warning: a GPU node with torch
     alone still gets the reconstructions)."""
     out_dir = Path(out_dir)
     writers: list[Writer] = [MeshWriter(out_dir, threshold, mesh_formats, vertex_colors),
                              BinvoxWriter(out_dir, threshold), VoxelNpyWriter(out_dir), SilhouettePngWriter(out_dir),
-                             PoseJsonWriter(out_dir, threshold)]
+                             InputPngWriter(out_dir), PoseJsonWriter(out_dir, threshold)]
     try:
         writers.append(RerunWriter(out_dir / RRD_NAME, threshold))
     except ModuleNotFoundError as exc:

@@ -16,7 +16,7 @@ from psvh.data.binvox import read_binvox
 from psvh.predict import main
 from psvh.predict.cli import photo_hull, resolve_category
 
-PER_IMAGE = (".obj", ".binvox", "_voxels.npy", "_silhouette.png", "_pose.json")
+PER_IMAGE = (".obj", ".binvox", "_voxels.npy", "_silhouette.png", "_input.png", "_pose.json")
 
 
 def _inputs(folder: Path, save_image) -> list[Path]:

@@ -15,7 +15,8 @@ from psvh.predict.crop_bench import RESULT_NAME, main, spread
 KEYS = {"checkpoint", "stage", "hull", "refined", "data_root", "test_split", "objects", "views", "images", "frame",
         "threshold", "iou_centred", "iou_pasted_centred", "iou_auto_crop", "iou_centre_crop", "ratio", "ratio_white",
         "per_category", "crop_methods", "box_iou_mean", "within_4px", "area_fraction_mean", "cpu", "device", "torch",
-        "seconds", "search_seconds_per_photo", "per_image", "iou_oracle_box", "ratio_oracle_box", "centre_offset"}
+        "seconds", "search_seconds_per_photo", "per_image", "iou_oracle_box", "ratio_oracle_box", "centre_offset",
+        "iou_pasted_centred_auto", "ratio_same_pipeline", "matte"}
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +50,8 @@ def test_runs_and_writes_the_figures(tiny_checkpoint, tmp_path, capsys):
     assert (result["objects"], result["views"], result["images"]) == (1, 2, 2)      # all the tree has
     assert result["frame"] == [200, 150] and result["threshold"] == 0.4 and result["cpu"]
     assert result["centre_offset"] == [0.0, -0.06]
-    for key in ("iou_centred", "iou_pasted_centred", "iou_auto_crop", "iou_centre_crop", "iou_oracle_box"):
+    for key in ("iou_centred", "iou_pasted_centred", "iou_auto_crop", "iou_centre_crop", "iou_oracle_box",
+                "iou_pasted_centred_auto"):
         assert 0.0 <= result[key] <= 1.0
     assert set(result["per_category"]) == {"car"} and sum(result["crop_methods"].values()) == 2
     for row in result["per_image"]:

@@ -124,3 +124,27 @@ def test_search_object_box_keeps_what_sharpen_returns():
     assert sharpened.box == [1, 2, 3, 4] and len(seen) == 1
     assert seen[0][1].shape == (128, 128) and seen[0][0].shape == (4,)
     assert search_object_box(400, 300, silhouettes_of, scales=(), sharpen=lambda *_: None).box == plain.box
+
+
+def test_the_cuts_alpha_is_the_object_in_original_pixels():
+    """The cut of a square half outside the photo, as an alpha matte of the whole photo: opaque on the object
+    (IoU > 0.9 with its mask at the photo's own resolution), transparent outside the square and off the object."""
+    from psvh.predict.grabcut import grabcut_cut
+
+    box = [300, 150, 380, 240]
+    photo = textured(300, 400, seed=1)
+    mask = car_mask(300, 400, box)
+    photo[mask] = (40, 60, 200)
+    square = [260, 100, 460, 300]
+    window = np.zeros((200, 200), bool)
+    window[:, :140] = mask[100:300, 260:400]
+    probs = np.asarray(Image.fromarray(blurred(window, 4.0, 3)).resize((128, 128), Image.Resampling.BILINEAR))
+    cut = grabcut_cut(Image.fromarray(photo), square, probs)
+    assert cut is not None and cut.box == grabcut_box(Image.fromarray(photo), square, probs)
+    alpha = cut.alpha(400, 300)
+    assert alpha.shape == (300, 400) and alpha.dtype == np.uint8
+    opaque = alpha > 127
+    assert (opaque & mask).sum() / (opaque | mask).sum() > 0.9
+    assert not alpha[:, :260].any() and not alpha[:100].any()          # nothing outside the square
+    edge = (alpha > 0) & (alpha < 255)                                 # anti-aliased: a band one or two px wide
+    assert 0 < edge.sum() < 0.5 * mask.sum()

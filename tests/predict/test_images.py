@@ -103,3 +103,19 @@ def test_expand_inputs_lists_images_of_folders_sorted(tmp_path):
     given = Path("x/given.gif")  # a file is kept as given, whatever its suffix
     assert expand_inputs([str(tmp_path), str(given)]) == [tmp_path / "a.jpg", tmp_path / "b.PNG",
                                                                    tmp_path / "c.jpeg", given]
+
+
+def test_matte_on_white_blends_by_alpha():
+    """Opaque pixels keep their colour, transparent ones become white, half-transparent ones lie halfway (to
+    within rounding, as PIL composites); the matte's shape must be the image's."""
+    from psvh.predict.images import matte_on_white
+
+    rgb = Image.fromarray(np.full((2, 3, 3), (10, 100, 200), np.uint8))
+    alpha = np.array([[255, 0, 128], [255, 255, 0]], np.uint8)
+    out = np.asarray(matte_on_white(rgb, alpha)).astype(int)
+    np.testing.assert_array_equal(out[0, 0], (10, 100, 200))
+    np.testing.assert_array_equal(out[0, 1], (255, 255, 255))
+    expected = [c * 128 / 255 + 255 * 127 / 255 for c in (10, 100, 200)]  # 128/255 of the colour, the rest white
+    np.testing.assert_allclose(out[0, 2], expected, atol=1)
+    with pytest.raises(ValueError, match="alpha must be"):
+        matte_on_white(rgb, alpha.T)

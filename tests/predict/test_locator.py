@@ -111,3 +111,36 @@ def test_resolve_locator_given_beside_the_model_or_none(tmp_path):
         resolve_locator(str(other), ckpt)
     other.touch()
     assert resolve_locator(str(other), ckpt) == other
+
+
+def test_the_automatic_crop_mattes_the_photo_on_white(model):
+    """A dark object on a light textured photo, found by the oracle locator: with the matte (the default) the
+    network input is white wherever the object is not (GrabCut's cut becomes the photo's alpha), and the object
+    keeps its colour; ``matte=False`` keeps the texture; the pose record says which."""
+    from psvh.predict.images import Photo
+    from psvh.predict.reconstruct import crop_photos
+    from psvh.predict.writers import pose_record
+    from psvh.predict.prediction import Prediction
+
+    box = [250, 60, 330, 140]
+    rng = np.random.default_rng(0)
+    canvas = rng.integers(170, 256, (300, 400, 3)).astype(np.uint8)     # light noise: never "dark"
+    canvas[box[1]:box[3], box[0]:box[2]] = 0
+    photo = Photo(path=Path("photo.png"), rgb=Image.fromarray(canvas), alpha=None)
+    matted, plain = (crop_photos(model, [photo], crop="auto", locator=DarkIsObject(), matte=m)[0]
+                     for m in (True, False))
+    assert matted.matted and not plain.matted and matted.crop_box == plain.crop_box
+    x0, y0, x1, y1 = matted.crop_box
+    scale = 128 / (x1 - x0)
+    inner = [round((v - o) * scale) for v, o in zip(box, (x0, y0, x0, y0))]       # the object on the 128² input
+    outside = np.ones((128, 128), bool)
+    outside[max(0, inner[1] - 2):inner[3] + 2, max(0, inner[0] - 2):inner[2] + 2] = False
+    image, noisy = matted.image.numpy(), plain.image.numpy()
+    assert (image[:, outside] == 1.0).all()                            # white off the object
+    assert noisy[:, outside].std() > 0.05                              # the texture, without the matte
+    assert image[:, inner[1] + 2:inner[3] - 2, inner[0] + 2:inner[2] - 2].max() < 0.05   # the object as it is
+    record = pose_record(Prediction(Path("photo.png"), matted, np.zeros((4, 4, 4), np.float32),
+                                    np.zeros((128, 128), np.float32), np.zeros(6, np.float32), np.eye(3), np.zeros(3)),
+                         0.4)
+    assert record["matted"] is True and record["crop_method"] == "locator"
+    np.testing.assert_array_equal(matted.preview, plain.preview)       # the recording shows the photo as given

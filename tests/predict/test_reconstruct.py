@@ -14,7 +14,7 @@ from psvh.predict.writers import Writer
 
 REPO = Path(__file__).resolve().parents[2]
 DEMO = REPO.parent / "shared" / "data" / "psvh_demo_inputs"
-PER_IMAGE = (".obj", ".binvox", "_voxels.npy", "_silhouette.png", "_pose.json")
+PER_IMAGE = (".obj", ".binvox", "_voxels.npy", "_silhouette.png", "_input.png", "_pose.json")
 
 
 class Recorder(Writer):

@@ -171,10 +171,26 @@ def test_rerun_writer_logs_entities_and_renames_on_close(tmp_path):
     assert "/predictions/empty/camera" in entities and "/predictions/empty/mesh" not in entities
 
 
-def test_default_writers_without_rerun_warn_and_keep_five(tmp_path, monkeypatch):
+def test_default_writers_without_rerun_warn_and_keep_six(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "rerun", None)                          # `import rerun` fails
     with pytest.warns(UserWarning, match="rerun-sdk is not installed"):
         writers = default_writers(tmp_path, 0.4)
     assert [type(w).__name__ for w in writers] == ["MeshWriter", "BinvoxWriter", "VoxelNpyWriter",
-                                                   "SilhouettePngWriter", "PoseJsonWriter"]
+                                                   "SilhouettePngWriter", "InputPngWriter", "PoseJsonWriter"]
     assert writers[0].formats == ("obj",) and not writers[0].vertex_colors
+
+
+def test_input_png_writer_is_the_network_input(tmp_path):
+    """``NAME_input.png`` holds the prepared 128² input as the nets saw it, 8-bit RGB, rounded."""
+    from psvh.predict.writers import InputPngWriter
+
+    prediction = _prediction()
+    image = torch.zeros(3, 128, 128)
+    image[0, 0, 0], image[1, 5, 7], image[2, 127, 127] = 1.0, 0.5, 0.2
+    prediction.prep.image = image
+    InputPngWriter(tmp_path).write("chair", prediction)
+    with Image.open(tmp_path / "chair_input.png") as png:
+        assert png.mode == "RGB" and png.size == (128, 128)
+        values = np.asarray(png)
+    assert values[0, 0].tolist() == [255, 0, 0] and values[5, 7, 1] == 128 and values[127, 127, 2] == 51
+    assert int(values.sum()) == 255 + 128 + 51
