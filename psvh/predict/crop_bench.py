@@ -9,7 +9,7 @@ Usage::
 Test views come from the data the checkpoint's stored config points at (its ``data``, or ``test_data`` merged
 over it, as :func:`psvh.pipeline.evaluation_datamodule` evaluates): ``--objects`` test models spread evenly over
 the test split (so over its categories) × ``--views`` views spread over each model's views. Each view is
-measured five ways, IoU of V⁺ (V for a coarse checkpoint) at 0.4 against the GT 32³ voxels:
+measured six ways, IoU of V⁺ (V for a coarse checkpoint) at 0.4 against the GT 32³ voxels:
 
 * ``centred``: the view as evaluation feeds it (the 137² rendering's centred 128², on the data's test
   background: white unless its ``test_background`` is ``images``);
@@ -40,7 +40,7 @@ box's longer side (default :data:`psvh.data.r2n2.R2N2_CENTRE_OFFSET`, as ``pytho
 around the object (by default the automatic crop makes it white outside GrabCut's cut,
 :func:`psvh.predict.reconstruct.crop_photos`).
 
-The photos are deterministic per ``--seed``. ``DIR/crop_bench.json`` holds the five means, ``ratio`` =
+The photos are deterministic per ``--seed``. ``DIR/crop_bench.json`` holds the six means, ``ratio`` =
 auto_crop / pasted_centred (the headline), ``ratio_same_pipeline`` = auto_crop / pasted_centred_auto,
 ``ratio_white`` = auto_crop / centred (which also counts the
 background's effect), per-category means, how each crop was chosen, how close the found object box came to the

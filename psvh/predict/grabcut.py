@@ -106,8 +106,3 @@ def grabcut_cut(image: Image.Image, square, probs: np.ndarray, size: int = SIZE,
     box = input_to_original(boxes, square[None], np.array([image.size]), size)[0]
     return Cut(box.tolist(), square.tolist(), cut) if (box[2:] > box[:2]).all() else None
 
-
-def grabcut_box(image: Image.Image, square, probs: np.ndarray, size: int = SIZE, **options) -> list[int] | None:
-    """The box of :func:`grabcut_cut` (None where it cuts nothing): the object box in original pixels."""
-    cut = grabcut_cut(image, square, probs, size, **options)
-    return None if cut is None else cut.box

@@ -132,7 +132,7 @@ def search_object_box(width: int, height: int, silhouettes_of: Callable[[np.ndar
     original pixels (:func:`~psvh.predict.autocrop.input_to_original`); then, ``refine`` times, the square with
     R2N2's margin around it is looked at and its box (largest component) replaces it where one is found; with
     ``sharpen`` (square (4,) int64, its silhouette (S, S) → a box in original pixels or None), the box it returns
-    instead, where it returns one (:func:`psvh.predict.grabcut.grabcut_box`)."""
+    instead, where it returns one (the box of :func:`psvh.predict.grabcut.grabcut_cut`)."""
     windows = search_windows(width, height, scales, stride)
     silhouettes = np.asarray(silhouettes_of(windows))
     scores, boxes, _ = window_scores(silhouettes)

@@ -8,7 +8,7 @@ import pytest
 from PIL import Image
 from scipy import ndimage
 
-from psvh.predict.grabcut import grabcut_box, grabcut_mask
+from psvh.predict.grabcut import grabcut_cut, grabcut_mask
 from psvh.predict.window_search import search_object_box
 
 
@@ -105,9 +105,9 @@ def test_the_box_is_in_original_pixels_and_clipped_to_the_photo():
     window = np.zeros((200, 200), bool)
     window[:, :140] = mask[100:300, 260:400]
     probs = np.asarray(Image.fromarray(blurred(window, 4.0, 3)).resize((128, 128), Image.Resampling.BILINEAR))
-    found = grabcut_box(Image.fromarray(photo), square, probs)
-    assert found is not None and max(abs(a - b) for a, b in zip(found, box)) <= 2, found
-    assert grabcut_box(Image.fromarray(photo), square, np.zeros((128, 128), np.float32)) is None
+    found = grabcut_cut(Image.fromarray(photo), square, probs).box
+    assert max(abs(a - b) for a, b in zip(found, box)) <= 2, found
+    assert grabcut_cut(Image.fromarray(photo), square, np.zeros((128, 128), np.float32)) is None
 
 
 def test_search_object_box_keeps_what_sharpen_returns():
@@ -129,8 +129,6 @@ def test_search_object_box_keeps_what_sharpen_returns():
 def test_the_cuts_alpha_is_the_object_in_original_pixels():
     """The cut of a square half outside the photo, as an alpha matte of the whole photo: opaque on the object
     (IoU > 0.9 with its mask at the photo's own resolution), transparent outside the square and off the object."""
-    from psvh.predict.grabcut import grabcut_cut
-
     box = [300, 150, 380, 240]
     photo = textured(300, 400, seed=1)
     mask = car_mask(300, 400, box)
@@ -140,7 +138,7 @@ def test_the_cuts_alpha_is_the_object_in_original_pixels():
     window[:, :140] = mask[100:300, 260:400]
     probs = np.asarray(Image.fromarray(blurred(window, 4.0, 3)).resize((128, 128), Image.Resampling.BILINEAR))
     cut = grabcut_cut(Image.fromarray(photo), square, probs)
-    assert cut is not None and cut.box == grabcut_box(Image.fromarray(photo), square, probs)
+    assert cut is not None and cut.square == square and cut.mask.shape == (256, 256)
     alpha = cut.alpha(400, 300)
     assert alpha.shape == (300, 400) and alpha.dtype == np.uint8
     opaque = alpha > 127
