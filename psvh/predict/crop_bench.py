@@ -5,9 +5,13 @@ Usage::
     python -m psvh.predict.crop_bench --ckpt CKPT [--objects 80] [--views 4] [--out DIR] [--frame 400 300]
                                       [--max-area 0.25] [--seed 0] [--batch-size 16] [--device auto]
                                       [--locator PATH] [--centre-offset DX DY] [--no-grabcut] [--no-matte]
+                                      [--test-data KEY=VALUE ...]
 
 Test views come from the data the checkpoint's stored config points at (its ``data``, or ``test_data`` merged
-over it, as :func:`psvh.pipeline.evaluation_datamodule` evaluates): ``--objects`` test models spread evenly over
+over it, as :func:`psvh.pipeline.evaluation_datamodule` evaluates; ``--test-data KEY=VALUE ...`` sets fields of
+that ``test_data``, e.g. ``root=../shared/data/r2n2_real 'categories=[car,airplane,chair]' test_split=all`` for
+the real R2N2 sample, as ``+sweep/eval=sim_to_real`` does, categories in training order): ``--objects`` test
+models spread evenly over
 the test split (so over its categories) × ``--views`` views spread over each model's views. Each view is
 measured six ways, IoU of V⁺ (V for a coarse checkpoint) at 0.4 against the GT 32³ voxels:
 
@@ -150,13 +154,16 @@ def run_crop_bench(ckpt: str | Path, out: str | Path, *, objects: int = 80, view
                    frame: tuple[int, int] = (400, 300), max_area: float = 0.25, seed: int = 0, batch_size: int = 16,
                    device: str | torch.device = "cpu", locator: str | Path | None = None,
                    centre_offset: tuple[float, float] = R2N2_CENTRE_OFFSET, grabcut: bool = True,
-                   matte: bool = True) -> dict:
+                   matte: bool = True, test_data: dict | None = None) -> dict:
     """The benchmark of the module docstring on checkpoint ``ckpt``, into folder ``out``; returns (and writes
     to ``out/crop_bench.json``) the summary. ``frame``: (W, H) of the photos in pixels. ``locator``: the object
     locator's ``final.ckpt`` the automatic crop uses (:mod:`psvh.predict.locator`); None: S-Net's window search.
     ``centre_offset``: where the square around a box is centred (:func:`psvh.predict.autocrop.margin_squares`);
     ``grabcut``: the locator's box sharpened by GrabCut (:func:`psvh.predict.locator.locate_photo`); ``matte``:
-    the auto crop's photo made white outside GrabCut's cut (:func:`psvh.predict.reconstruct.crop_photos`)."""
+    the auto crop's photo made white outside GrabCut's cut (:func:`psvh.predict.reconstruct.crop_photos`);
+    ``test_data``: fields set over the checkpoint's ``test_data`` (the data the views come from)."""
+    from omegaconf import OmegaConf
+
     from psvh.data.backgrounds import load_backgrounds
     from psvh.model import load_model
     from psvh.pipeline import evaluation_datamodule, prepared_datamodule
@@ -174,6 +181,8 @@ def run_crop_bench(ckpt: str | Path, out: str | Path, *, objects: int = 80, view
 
         locator_net = load_locator(locator, device)
     hull, refine = photo_hull(cfg, Path(ckpt)), stage != "coarse"
+    if test_data:
+        cfg.test_data = OmegaConf.merge(cfg.get("test_data") or {}, test_data)
     data = evaluation_datamodule(cfg, prepared_datamodule(cfg.data))
     test, width, height = data.datasets["test"], int(frame[0]), int(frame[1])
     index, rng = test.index, np.random.default_rng(seed)
@@ -238,6 +247,7 @@ def run_crop_bench(ckpt: str | Path, out: str | Path, *, objects: int = 80, view
         quiet.setLevel(level)
     summary = {"checkpoint": str(ckpt), "stage": stage, "ablation": str(cfg.ablation.name), "hull": hull,
                "refined": refine, "data_root": str(data.root), "test_split": data.test_split,
+               "categories": list(data.category_names),
                "test_background": data.test_background, "frame": [width, height], "max_area": max_area,
                "seed": seed, "threshold": THRESHOLD, "locator": None if locator is None else str(locator),
                "centre_offset": [float(v) for v in centre_offset], "grabcut": bool(grabcut), "matte": bool(matte),
@@ -297,6 +307,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="the locator's box as its silhouette gives it, without GrabCut's sharpening")
     parser.add_argument("--no-matte", dest="matte", action="store_false",
                         help="keep the photo's background around the object (default: white outside GrabCut's cut)")
+    parser.add_argument("--test-data", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="fields of the checkpoint's test_data for the views, e.g. root=../shared/data/r2n2_real "
+                        "'categories=[car,airplane,chair]' test_split=all")
     args = parser.parse_args(argv)
     if min(args.objects, args.views, args.batch_size) < 1 or not 0 < args.max_area <= 1 or min(args.frame) < 16:
         print("error: need --objects, --views, --batch-size ≥ 1, 0 < --max-area ≤ 1, --frame ≥ 16 px", file=sys.stderr)
@@ -310,6 +323,12 @@ def main(argv: list[str] | None = None) -> int:
         print(NO_MODEL if ckpt is None else f"error: --ckpt {ckpt} does not exist", file=sys.stderr)
         return 2
     device = ("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device
+    from omegaconf import OmegaConf
+
+    if any("=" not in item for item in args.test_data):
+        print(f"error: --test-data takes KEY=VALUE fields, got {args.test_data}", file=sys.stderr)
+        return 2
+    test_data = OmegaConf.to_container(OmegaConf.from_dotlist(args.test_data)) if args.test_data else None
     from psvh.predict.locator import resolve_locator
 
     try:
@@ -323,7 +342,7 @@ def main(argv: list[str] | None = None) -> int:
         summary = run_crop_bench(ckpt, out, objects=args.objects, views=args.views, frame=tuple(args.frame),
                                  max_area=args.max_area, seed=args.seed, batch_size=args.batch_size, device=device,
                                  locator=locator, centre_offset=tuple(args.centre_offset), grabcut=args.grabcut,
-                                 matte=args.matte)
+                                 matte=args.matte, test_data=test_data)
     except CheckpointError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

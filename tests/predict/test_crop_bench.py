@@ -102,3 +102,15 @@ def test_bad_arguments_exit_2(flags, capsys):
 def test_missing_checkpoint_exits_2(tmp_path, capsys):
     assert main(["--ckpt", str(tmp_path / "nope.ckpt")]) == 2
     assert "nope.ckpt does not exist" in capsys.readouterr().err
+
+
+def test_test_data_fields_choose_the_views(tiny_checkpoint, tmp_path, capsys):
+    """``--test-data test_split=all`` takes the views from all 3 models of the tree, not its 1 test model, and
+    says so in crop_bench.json; a field without ``=`` is an error."""
+    out = tmp_path / "all"
+    assert main(["--ckpt", str(tiny_checkpoint), "--objects", "80", "--views", "1", "--out", str(out),
+                 "--frame", "200", "150", "--device", "cpu", "--test-data", "test_split=all"]) == 0
+    result = json.loads((out / RESULT_NAME).read_text())
+    assert (result["objects"], result["images"], result["test_split"], result["categories"]) == (3, 3, "all", ["car"])
+    assert main(["--ckpt", str(tiny_checkpoint), "--test-data", "test_split"]) == 2
+    assert "--test-data takes KEY=VALUE" in capsys.readouterr().err
