@@ -208,16 +208,22 @@ class LocatorScenes(IterableDataset):
     ``mask`` (1, S, S) float32 in [0, 1].
 
     views: (M, V, h, w, 4) uint8 RGBA renderings (a split's :class:`~psvh.data.dataset.ModelIndex` ``rgba``, e.g.
-    memory-mapped); backgrounds: uint8 (H, W, 3) photos (the training pool). Deterministic per ``seed``: loader
-    worker ``k`` of ``n`` draws from ``default_rng([seed, k, n])``."""
+    memory-mapped); backgrounds: uint8 (H, W, 3) photos (the training pool); recolour: the share of scenes whose
+    object's colours are first replaced by a neutral material (:func:`psvh.data.augment.recolour_object`: greys
+    and whites, as real ShapeNet objects mostly are; 0: no draw, the old stream). Deterministic per ``seed``:
+    loader worker ``k`` of ``n`` draws from ``default_rng([seed, k, n])``."""
 
-    def __init__(self, views: np.ndarray, backgrounds: list[np.ndarray], seed: int = 0, size: int = 128):
+    def __init__(self, views: np.ndarray, backgrounds: list[np.ndarray], seed: int = 0, size: int = 128,
+                 recolour: float = 0.0):
         super().__init__()
         if views.ndim != 5 or views.shape[-1] != 4:
             raise ValueError(f"views must be (M, V, h, w, 4) RGBA, got shape {views.shape}")
         if not backgrounds:
             raise ValueError("LocatorScenes needs at least one background photo")
+        if not 0.0 <= recolour <= 1.0:
+            raise ValueError(f"recolour must be a share in [0, 1], got {recolour}")
         self.views, self.backgrounds, self.seed, self.size = views, backgrounds, int(seed), int(size)
+        self.recolour = float(recolour)
 
     def __iter__(self):
         info = get_worker_info()
@@ -228,6 +234,11 @@ class LocatorScenes(IterableDataset):
             rgba = np.asarray(self.views[int(rng.integers(models)), int(rng.integers(views))])
             if object_box(rgba[..., 3]) is None:       # an empty rendering teaches nothing about where objects are
                 continue
+            if self.recolour > 0 and rng.random() < self.recolour:
+                from psvh.data.augment import recolour_object
+
+                rgb = recolour_object(rgba[..., :3].astype(np.float32) / 255.0, rng)
+                rgba = np.concatenate([(rgb * 255.0 + 0.5).astype(np.uint8), rgba[..., 3:]], axis=-1)
             image, mask = locator_sample(rgba, self.backgrounds, rng, self.size)
             # numpy, not torch, for the conversion: small torch ops in the loader wake the intra-op thread pool
             yield {"image": torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1), np.float32) / 255.0),

@@ -42,6 +42,7 @@ STEPS = 1200
 BATCH_SIZE = 32
 LR = 1e-3
 SNET = "cpu_deep"   # the locator's net: a model/snet config entry, or "model" for the model's own S-Net
+RECOLOUR = 0.0      # share of training scenes whose object is recoloured to a neutral material
 
 
 def locator_path(model_ckpt: str | Path) -> Path:
@@ -74,12 +75,13 @@ def snet_config(name: str):
 
 
 def train_locator(model_ckpt: str | Path, steps: int = STEPS, batch_size: int = BATCH_SIZE, lr: float = LR,
-                  seed: int = 0, out: str | Path | None = None, snet: str = SNET) -> Path:
+                  seed: int = 0, out: str | Path | None = None, snet: str = SNET, recolour: float = RECOLOUR) -> Path:
     """Train the locator of the model at ``model_ckpt`` (module docstring) for ``steps`` steps of ``batch_size``
     scenes from that model's own training split and training background pool; returns its ``final.ckpt``
     (reused when present, resumed from ``last.ckpt`` when interrupted). ``snet``: the locator's net, a
     ``model/snet`` config entry (:func:`snet_config`) trained from a seeded random start where it differs from the
-    model's own S-Net, or ``"model"``: the model's S-Net, started from its weights."""
+    model's own S-Net, or ``"model"``: the model's S-Net, started from its weights. ``recolour``: the share of
+    scenes whose object is recoloured to a neutral material (:class:`psvh.data.scenes.LocatorScenes`)."""
     import lightning as L
     from hydra.utils import instantiate
     from lightning.pytorch.callbacks import ModelCheckpoint
@@ -109,12 +111,13 @@ def train_locator(model_ckpt: str | Path, steps: int = STEPS, batch_size: int = 
     folder.mkdir(parents=True, exist_ok=True)
     settings = {"model_ckpt": str(Path(model_ckpt).resolve()), "steps": int(steps), "batch_size": int(batch_size),
                 "lr": float(lr), "seed": int(seed), "train_views": list(views.shape[:2]),
-                "backgrounds": len(backgrounds), "snet": net_config, "start": start}
+                "backgrounds": len(backgrounds), "snet": net_config, "start": start, "recolour": float(recolour)}
     atomic_write_text(folder / "locator.yaml", OmegaConf.to_yaml(OmegaConf.create(settings)))
     L.seed_everything(seed, workers=True, verbose=False)
     net = build_locator(net_config, model.snet.state_dict() if start != "random" else None)
     module = LocateModule(net, lr=lr, total_steps=steps)
-    loader = DataLoader(LocatorScenes(views, backgrounds, seed=seed), batch_size=batch_size, num_workers=0)
+    loader = DataLoader(LocatorScenes(views, backgrounds, seed=seed, recolour=recolour), batch_size=batch_size,
+                        num_workers=0)
     cuda = torch.cuda.is_available()
     last = folder / "last.ckpt"
     trainer = L.Trainer(max_steps=steps, accelerator="gpu" if cuda else "cpu", devices=1, logger=False,
@@ -192,6 +195,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--snet", default=SNET, help="the locator's net: a model/snet config entry (default "
                                                      f"{SNET}), or 'model': the model's own S-Net and its weights")
+    parser.add_argument("--recolour", type=float, default=RECOLOUR, help="share of training scenes whose object is "
+                        f"recoloured to a neutral grey or white material (default {RECOLOUR})")
     parser.add_argument("--out", type=Path, help="the folder to train into (default: <CKPT dir>/locator)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
@@ -201,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
     if ckpt is None:
         print(NO_MODEL, file=sys.stderr)
         return 1
-    print(train_locator(ckpt, args.steps, args.batch_size, args.lr, args.seed, args.out, args.snet))
+    print(train_locator(ckpt, args.steps, args.batch_size, args.lr, args.seed, args.out, args.snet, args.recolour))
     return 0
 
 

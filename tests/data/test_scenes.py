@@ -101,3 +101,24 @@ def test_distractor_is_one_compact_patch_of_about_the_given_side():
     assert painted >= 20                                                       # most land at least partly inside
     for seed in range(40):                                                     # a tiny object's: 2–6 px
         scenes.add_distractor(np.ones((128, 128, 3), np.float32), green, np.random.default_rng(seed), 4)
+
+
+def test_recoloured_scenes_have_a_neutral_object_and_recolour_0_keeps_the_stream():
+    """``recolour=1``: every scene's object (where the target is 1) is a neutral grey or white, where without
+    recolouring it is the view's red; ``recolour=0`` draws nothing extra (the same stream as before)."""
+    views = np.stack([np.stack([red_view()])] * 2)                      # (2, 1, 137, 137, 4)
+    backgrounds = [np.full((150, 150, 3), 90, np.uint8)]
+    plain = iter(LocatorScenes(views, backgrounds, seed=3))
+    zero, grey = (iter(LocatorScenes(views, backgrounds, seed=3, recolour=r)) for r in (0.0, 1.0))
+    for _ in range(4):
+        p, z, g = next(plain), next(zero), next(grey)
+        assert p["image"].equal(z["image"]) and p["mask"].equal(z["mask"])
+        for scene, red in ((p, True), (g, False)):
+            inside = (scene["mask"][0] > 0.99).numpy()
+            rgb = scene["image"].numpy().transpose(1, 2, 0)[inside] * 255.0   # (n, 3) the object's pixels
+            assert inside.sum() > 50
+            saturation = np.median(rgb.max(axis=1) - rgb.min(axis=1))
+            # recoloured: at most half the red's spread (230) kept, plus the ±8 % tint of a grey ≤ 255: < 136
+            assert (saturation > 200) if red else (saturation < 0.5 * (250 - 20) + 0.16 * 255 * 0.5), saturation
+    with pytest.raises(ValueError, match="recolour"):
+        LocatorScenes(views, backgrounds, recolour=1.5)
