@@ -20,6 +20,7 @@ import torch
 from PIL import Image, ImageDraw
 from torch.utils.data import IterableDataset, get_worker_info
 
+from psvh.data.augment import recolour_object
 from psvh.data.backgrounds import procedural_background
 from psvh.data.r2n2 import ALPHA_THRESHOLD, R2N2_FILL
 
@@ -235,8 +236,6 @@ class LocatorScenes(IterableDataset):
             if object_box(rgba[..., 3]) is None:       # an empty rendering teaches nothing about where objects are
                 continue
             if self.recolour > 0 and rng.random() < self.recolour:
-                from psvh.data.augment import recolour_object
-
                 rgb = recolour_object(rgba[..., :3].astype(np.float32) / 255.0, rng)
                 rgba = np.concatenate([(rgb * 255.0 + 0.5).astype(np.uint8), rgba[..., 3:]], axis=-1)
             image, mask = locator_sample(rgba, self.backgrounds, rng, self.size)

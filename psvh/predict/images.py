@@ -116,6 +116,13 @@ class Photo:
     def size(self) -> tuple[int, int]:
         return self.rgb.size
 
+    def matted(self, alpha: np.ndarray) -> Photo:
+        """This photo with ``alpha`` (H, W) uint8 as its object's matte: ``rgb`` composited on white by it
+        (:func:`matte_on_white`); the preview stays this photo's (the recording shows the photo as given)."""
+        photo = Photo(self.path, matte_on_white(self.rgb, alpha), np.asarray(alpha, np.uint8))
+        photo._preview = self.preview()
+        return photo
+
     def preview(self) -> tuple[np.ndarray, float]:
         """uint8 (h, w, 3) copy of ``rgb``, longer side ≤ :data:`PREVIEW_SIDE`, and its scale h / H (once)."""
         if self._preview is None:

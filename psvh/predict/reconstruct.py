@@ -23,7 +23,7 @@ import torch
 
 from psvh.geometry import pose_to_rt
 from psvh.predict import autocrop, window_search
-from psvh.predict.images import INPUT_SIZE, ImageError, Photo, Prepared, matte_on_white, prepare, read_photo
+from psvh.predict.images import INPUT_SIZE, ImageError, Photo, Prepared, prepare, read_photo
 from psvh.predict.prediction import Prediction
 from psvh.predict.writers import RerunWriter, Writer, default_writers
 
@@ -123,12 +123,10 @@ def crop_photos(model, photos: Sequence[Photo], *, bbox: tuple[int, int, int, in
         order = sorted(boxes)
         squares = autocrop.margin_squares(np.array([boxes[n][0] for n in order]), offset=centre_offset)
         for n, square in zip(order, squares):
-            photo = photos[n] if n not in mattes else dataclasses.replace(
-                photos[n], rgb=matte_on_white(photos[n].rgb, mattes[n]), alpha=mattes[n])
+            photo = photos[n].matted(mattes[n]) if n in mattes else photos[n]
             prep = prepare(photo, tuple(int(v) for v in square), focal)
-            preview, scale = photos[n].preview()                # the Rerun recording shows the photo as given
             out[n] = dataclasses.replace(prep, bbox=None, crop_method=boxes[n][1], object_box=boxes[n][0],
-                                         matted=n in mattes, preview=preview, preview_scale=scale)
+                                         matted=n in mattes)
     return out
 
 

@@ -40,6 +40,13 @@ def to_uint8(x: np.ndarray) -> np.ndarray:
     return (np.clip(x, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
 
 
+def write_png(path: Path, pixels: np.ndarray) -> None:
+    """``pixels`` (H, W) or (H, W, 3) uint8 as an 8-bit grey or RGB PNG at ``path``, written atomically."""
+    buffer = io.BytesIO()
+    Image.fromarray(pixels).save(buffer, format="PNG")
+    atomic_write_bytes(path, buffer.getvalue())
+
+
 class Writer:
     """One kind of output. ``write`` is called once per image, ``close`` once after the last (also on error)."""
 
@@ -124,9 +131,7 @@ class SilhouettePngWriter(Writer):
         self.out_dir = Path(out_dir)
 
     def write(self, name: str, prediction: Prediction) -> None:
-        buffer = io.BytesIO()
-        Image.fromarray(to_uint8(prediction.silhouette)).save(buffer, format="PNG")
-        atomic_write_bytes(self.out_dir / f"{name}_silhouette.png", buffer.getvalue())
+        write_png(self.out_dir / f"{name}_silhouette.png", to_uint8(prediction.silhouette))
 
 
 def pose_record(prediction: Prediction, threshold: float) -> dict:
@@ -154,9 +159,7 @@ class InputPngWriter(Writer):
         self.out_dir = Path(out_dir)
 
     def write(self, name: str, prediction: Prediction) -> None:
-        buffer = io.BytesIO()
-        Image.fromarray(to_uint8(prediction.prep.image.numpy().transpose(1, 2, 0))).save(buffer, format="PNG")
-        atomic_write_bytes(self.out_dir / f"{name}_input.png", buffer.getvalue())
+        write_png(self.out_dir / f"{name}_input.png", to_uint8(prediction.prep.image.numpy().transpose(1, 2, 0)))
 
 
 class PoseJsonWriter(Writer):
