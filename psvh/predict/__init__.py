@@ -4,7 +4,7 @@ Usage::
 
     python -m psvh.predict chair.jpg plane.png photos/ [--ckpt CKPT] [--out DIR] [--crop {auto,alpha,centre}]
                            [--bbox x0 y0 x1 y1] [--focal F] [--mesh-format obj[,glb,ply]] [--vertex-colors]
-                           [--locator PATH|none] [--no-grabcut] [--no-matte] [--batch-size 16] [--threshold 0.4]
+                           [--locator PATH|none] [--no-grabcut] [--matte FADE|--no-matte] [--batch-size 16] [--threshold 0.4]
                            [--category NAME] [--device auto]
 
 A folder argument stands for the ``*.png``/``*.jpg``/``*.jpeg`` files in it. ``--ckpt`` defaults to the
@@ -33,8 +33,9 @@ Which square (``crop_method`` in ``NAME_pose.json``; :mod:`psvh.predict.autocrop
   checkpoint (:mod:`psvh.predict.locator`; ``--locator PATH`` another) looks at the whole image padded to a
   square, then in the square with R2N2's margin around the largest component it found, whose silhouette seeds
   GrabCut (:mod:`psvh.predict.grabcut`; ``--no-grabcut`` keeps the silhouette's box); the cut is also the
-  photo's matte: outside it the photo is made white before the square is cut out, as an image with alpha is
-  composited on white (``matted`` in ``NAME_pose.json``; ``--no-matte`` keeps the background). Without a locator,
+  photo's matte: outside it the photo's background is faded half of the way to white before the square is cut
+  out (``--matte FADE``: 1 plain white, as an image with alpha is composited; 0.5 the default, which keeps what
+  the cut missed of the object in sight; ``--no-matte`` keeps the background; ``matte`` in ``NAME_pose.json``). Without a locator,
   images without alpha get ``centre``, and the command says how to train one. ``--locator none``:
   ``silhouette`` instead, S-Net on square windows of several sizes (the whole image padded to a square, and
   squares of 1, 0.7, 0.5, 0.35 × the shorter side on a grid of stride ≤ a third of their side, each resized
@@ -70,8 +71,8 @@ Outputs per image ``NAME`` (file stem made path-safe, ``_2``, ``_3`` ... for rep
 ``NAME_input.png``      the 128² network input as the nets saw it (the square, matted where it was)
 ``NAME_pose.json``      Euler angles (deg), 6-D pose, R, t (grid units), K, ``crop_box`` (the square),
                         ``crop_method`` (alpha, silhouette, bbox or centre), ``object_box`` (the box the square
-                        was made around; null for centre), ``bbox`` (the ``--bbox`` given), ``matted``
-                        (the background outside the object's matte made white)
+                        was made around; null for centre), ``bbox`` (the ``--bbox`` given), ``matte``
+                        (how far the background outside the object's matte was faded to white; 0: not matted)
 ``predictions.rrd``     Rerun recording of all images (``rerun predictions.rrd``), with the photo and the chosen
                         square and object box drawn on it (``input``, ``input/crop``); skipped, with a warning,
                         where rerun-sdk is not installed (e.g. a GPU node that only has torch)

@@ -16,9 +16,28 @@ import torch
 
 from psvh.compose import output_root
 from psvh.predict.checkpoint import NO_MODEL, default_checkpoint
-from psvh.predict.images import expand_inputs
+from psvh.predict.images import MATTE_FADE, expand_inputs
 from psvh.predict.reconstruct import CROPS, predict_images
 from psvh.predict.writers import MESH_FORMATS
+
+
+def _fade(text: str) -> float:
+    value = float(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"{text}: a fade in [0, 1] (0: no matte, 1: plain white)")
+    return value
+
+
+def add_matte_options(parser: argparse.ArgumentParser) -> None:
+    """``--matte FADE`` and ``--no-matte`` (FADE 0) into ``parser``'s ``matte``: how far the automatic crop fades
+    the photo's background to white outside GrabCut's cut (:func:`psvh.predict.images.matte_on_white`)."""
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--matte", type=_fade, default=MATTE_FADE, metavar="FADE",
+                       help="--crop auto: how far the photo's background outside GrabCut's cut of the object the "
+                            f"locator found is faded to white, 0 to 1 (default {MATTE_FADE}: half of the way, so "
+                            "what the cut missed is still seen; 1: plain white)")
+    group.add_argument("--no-matte", dest="matte", action="store_const", const=0.0,
+                       help="--crop auto: keep the photo's background (--matte 0)")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -44,9 +63,7 @@ def _parser() -> argparse.ArgumentParser:
                              "cluttered backgrounds)")
     parser.add_argument("--no-grabcut", dest="grabcut", action="store_false",
                         help="--crop auto: the locator's box as its silhouette gives it, without GrabCut's sharpening")
-    parser.add_argument("--no-matte", dest="matte", action="store_false",
-                        help="--crop auto: keep the photo's background (default: white outside GrabCut's cut of the "
-                             "object the locator found)")
+    add_matte_options(parser)
     parser.add_argument("--mesh-format", default="obj", metavar="FMT[,FMT]",
                         help=f"surface file formats, comma-separated from {','.join(MESH_FORMATS)} (default: obj)")
     parser.add_argument("--vertex-colors", action="store_true",

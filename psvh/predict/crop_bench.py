@@ -4,7 +4,7 @@ Usage::
 
     python -m psvh.predict.crop_bench --ckpt CKPT [--objects 80] [--views 4] [--out DIR] [--frame 400 300]
                                       [--max-area 0.25] [--seed 0] [--batch-size 16] [--device auto]
-                                      [--locator PATH] [--centre-offset DX DY] [--no-grabcut] [--no-matte]
+                                      [--locator PATH] [--centre-offset DX DY] [--no-grabcut] [--matte FADE | --no-matte]
                                       [--test-data KEY=VALUE ...]
 
 Test views come from the data the checkpoint's stored config points at (its ``data``, or ``test_data`` merged
@@ -40,9 +40,9 @@ measured six ways, IoU of V⁺ (V for a coarse checkpoint) at 0.4 against the GT
 ``--centre-offset DX DY`` sets where the square around a box (found or oracle) is centred, in units of the
 box's longer side (default :data:`psvh.data.r2n2.R2N2_CENTRE_OFFSET`, as ``python -m psvh.predict`` crops;
 ``0 0`` centres the box). ``--no-grabcut`` keeps the locator's box as its silhouette gives it
-(:mod:`psvh.predict.grabcut`: by default GrabCut sharpens it); ``--no-matte`` keeps the photo's background
-around the object (by default the automatic crop makes it white outside GrabCut's cut,
-:func:`psvh.predict.reconstruct.crop_photos`).
+(:mod:`psvh.predict.grabcut`: by default GrabCut sharpens it); ``--matte FADE`` sets how far the automatic crop fades
+the photo's background to white outside GrabCut's cut (default :data:`psvh.predict.images.MATTE_FADE`, half of
+the way; 1 plain white; ``--no-matte`` keeps the background; :func:`psvh.predict.reconstruct.crop_photos`).
 
 The photos are deterministic per ``--seed``. ``DIR/crop_bench.json`` holds the six means, ``ratio`` =
 auto_crop / pasted_centred (the headline), ``ratio_same_pipeline`` = auto_crop / pasted_centred_auto,
@@ -71,7 +71,8 @@ from psvh.io import atomic_write_text
 from psvh.precision import cpu_name
 from psvh.data.r2n2 import R2N2_CENTRE_OFFSET
 from psvh.predict.autocrop import box_iou, margin_squares
-from psvh.predict.images import Prepared, prepare, read_photo
+from psvh.predict.cli import add_matte_options
+from psvh.predict.images import MATTE_FADE, Prepared, prepare, read_photo
 from psvh.data.scenes import cover
 from psvh.predict.paste import paste_centred, paste_view
 from psvh.predict.writers import Writer
@@ -95,7 +96,7 @@ class Collector(Writer):
     def write(self, name, prediction) -> None:
         prep = prediction.prep
         self.seen[name] = {"probs": prediction.probs, "crop_method": prep.crop_method, "object_box": prep.object_box,
-                           "crop_box": prep.crop_box, "matted": prep.matted}
+                           "crop_box": prep.crop_box, "matted": prep.matte > 0}
 
 
 def _iou(probs: np.ndarray, voxels: torch.Tensor) -> float:
@@ -154,13 +155,14 @@ def run_crop_bench(ckpt: str | Path, out: str | Path, *, objects: int = 80, view
                    frame: tuple[int, int] = (400, 300), max_area: float = 0.25, seed: int = 0, batch_size: int = 16,
                    device: str | torch.device = "cpu", locator: str | Path | None = None,
                    centre_offset: tuple[float, float] = R2N2_CENTRE_OFFSET, grabcut: bool = True,
-                   matte: bool = True, test_data: dict | None = None) -> dict:
+                   matte: float = MATTE_FADE, test_data: dict | None = None) -> dict:
     """The benchmark of the module docstring on checkpoint ``ckpt``, into folder ``out``; returns (and writes
     to ``out/crop_bench.json``) the summary. ``frame``: (W, H) of the photos in pixels. ``locator``: the object
     locator's ``final.ckpt`` the automatic crop uses (:mod:`psvh.predict.locator`); None: S-Net's window search.
     ``centre_offset``: where the square around a box is centred (:func:`psvh.predict.autocrop.margin_squares`);
     ``grabcut``: the locator's box sharpened by GrabCut (:func:`psvh.predict.locator.locate_photo`); ``matte``:
-    the auto crop's photo made white outside GrabCut's cut (:func:`psvh.predict.reconstruct.crop_photos`);
+    how far the auto crop fades the photo's background to white outside GrabCut's cut
+    (:func:`psvh.predict.reconstruct.crop_photos`);
     ``test_data``: fields set over the checkpoint's ``test_data`` (the data the views come from)."""
     from omegaconf import OmegaConf
 
@@ -250,7 +252,7 @@ def run_crop_bench(ckpt: str | Path, out: str | Path, *, objects: int = 80, view
                "categories": list(data.category_names),
                "test_background": data.test_background, "frame": [width, height], "max_area": max_area,
                "seed": seed, "threshold": THRESHOLD, "locator": None if locator is None else str(locator),
-               "centre_offset": [float(v) for v in centre_offset], "grabcut": bool(grabcut), "matte": bool(matte),
+               "centre_offset": [float(v) for v in centre_offset], "grabcut": bool(grabcut), "matte": float(matte),
                **summarise(rows),
                "cpu": cpu_name(), "device": str(device), "torch": torch.__version__,
                "seconds": round(time.perf_counter() - started, 1),
@@ -305,8 +307,7 @@ def main(argv: list[str] | None = None) -> int:
                         "trained beside the checkpoint, if any, else S-Net's window search; none: the search)")
     parser.add_argument("--no-grabcut", dest="grabcut", action="store_false",
                         help="the locator's box as its silhouette gives it, without GrabCut's sharpening")
-    parser.add_argument("--no-matte", dest="matte", action="store_false",
-                        help="keep the photo's background around the object (default: white outside GrabCut's cut)")
+    add_matte_options(parser)
     parser.add_argument("--test-data", nargs="+", default=[], metavar="KEY=VALUE",
                         help="fields of the checkpoint's test_data for the views, e.g. root=../shared/data/r2n2_real "
                         "'categories=[car,airplane,chair]' test_split=all")

@@ -28,6 +28,7 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 PREVIEW_SIDE = 512  # longer side (px) of the copy of the photo kept for the Rerun recording
 ALPHA_MODES = ("RGBA", "LA", "PA", "La", "RGBa")
 CROP_METHODS = ("alpha", "silhouette", "bbox", "centre")
+MATTE_FADE = 0.5    # the automatic crop: how far a photo's background outside its object's matte is faded to white
 
 
 class ImageError(ValueError):
@@ -54,12 +55,20 @@ def to_rgb_on_white(image: Image.Image) -> Image.Image:
     return image.convert("RGB")
 
 
-def matte_on_white(rgb: Image.Image, alpha: np.ndarray) -> Image.Image:
-    """The RGB image ``rgb`` with ``alpha`` (H, W) uint8 as its alpha channel, composited on plain white
-    (:func:`to_rgb_on_white`): a photo's background removed where a matte of its object is known."""
+def matte_on_white(rgb: Image.Image, alpha: np.ndarray, fade: float = 1.0) -> Image.Image:
+    """The RGB image ``rgb`` with its background faded to white outside ``alpha`` (H, W) uint8, a matte of its
+    object: each pixel becomes ``a·rgb + (1 − a)·(fade·white + (1 − fade)·rgb)`` with ``a = alpha / 255``.
+    ``fade`` 1 replaces the background by plain white, as an image with alpha is composited (:func:`to_rgb_on_white`);
+    0.5 takes it half of the way, so that what the matte missed of the object (a thin leg, a wing tip) is still
+    seen, at half its contrast; 0 returns the image. This is compositing on white with the alpha
+    ``255 − fade·(255 − alpha)``, which is how it is computed (rounded to 8 bits)."""
     alpha = np.asarray(alpha, np.uint8)
     if alpha.shape != (rgb.size[1], rgb.size[0]):
         raise ValueError(f"alpha must be (H, W) = {(rgb.size[1], rgb.size[0])}, got {alpha.shape}")
+    if not 0.0 <= fade <= 1.0:
+        raise ValueError(f"fade must be in [0, 1], got {fade}")
+    if fade != 1.0:
+        alpha = np.rint(255.0 - fade * (255.0 - alpha.astype(np.float32))).astype(np.uint8)
     return to_rgb_on_white(Image.merge("RGBA", (*rgb.convert("RGB").split(), Image.fromarray(alpha, "L"))))
 
 
@@ -85,8 +94,9 @@ class Prepared:
     128² image (pixels); crop_box: [x0, y0, x1, y1] of the square in original pixels; size: original (W, H);
     bbox: the ``bbox`` given, or None; crop_method: how the square was chosen (one of :data:`CROP_METHODS`);
     object_box: the object's box in original pixels the square was made around (the ``bbox``, or the alpha /
-    silhouette box; None for ``centre``); matted: the photo's background was replaced by white outside a matte of
-    its object before cropping (the automatic crop's, :func:`psvh.predict.reconstruct.crop_photos`); preview:
+    silhouette box; None for ``centre``); matte: how far the photo's background outside a matte of its object was
+    faded to white before cropping (:func:`matte_on_white`'s ``fade``; 0: not matted; the automatic crop's,
+    :func:`psvh.predict.reconstruct.crop_photos`); preview:
     uint8 (h, w, 3) copy of the photo, longer side ≤ :data:`PREVIEW_SIDE`, ``preview_scale`` = its width / W
     (None: not kept). Boxes: x1/y1 exclusive."""
 
@@ -97,7 +107,7 @@ class Prepared:
     bbox: list[int] | None = field(default=None)
     crop_method: str = "centre"
     object_box: list[int] | None = None
-    matted: bool = False
+    matte: float = 0.0
     preview: np.ndarray | None = field(default=None, repr=False, compare=False)
     preview_scale: float = 1.0
 
@@ -116,10 +126,11 @@ class Photo:
     def size(self) -> tuple[int, int]:
         return self.rgb.size
 
-    def matted(self, alpha: np.ndarray) -> Photo:
-        """This photo with ``alpha`` (H, W) uint8 as its object's matte: ``rgb`` composited on white by it
-        (:func:`matte_on_white`); the preview stays this photo's (the recording shows the photo as given)."""
-        photo = Photo(self.path, matte_on_white(self.rgb, alpha), np.asarray(alpha, np.uint8))
+    def matted(self, alpha: np.ndarray, fade: float) -> Photo:
+        """This photo with ``alpha`` (H, W) uint8 as its object's matte: ``rgb``'s background faded to white by
+        ``fade`` outside it (:func:`matte_on_white`); the preview stays this photo's (the recording shows the photo
+        as given)."""
+        photo = Photo(self.path, matte_on_white(self.rgb, alpha, fade), np.asarray(alpha, np.uint8))
         photo._preview = self.preview()
         return photo
 

@@ -23,7 +23,7 @@ import torch
 
 from psvh.geometry import pose_to_rt
 from psvh.predict import autocrop, window_search
-from psvh.predict.images import INPUT_SIZE, ImageError, Photo, Prepared, prepare, read_photo
+from psvh.predict.images import INPUT_SIZE, MATTE_FADE, ImageError, Photo, Prepared, prepare, read_photo
 from psvh.predict.prediction import Prediction
 from psvh.predict.writers import RerunWriter, Writer, default_writers
 
@@ -73,7 +73,7 @@ def crop_photos(model, photos: Sequence[Photo], *, bbox: tuple[int, int, int, in
                 focal: float | None = None, crop: str = "alpha", device: str | torch.device = "cpu",
                 locator: torch.nn.Module | None = None,
                 centre_offset: tuple[float, float] = autocrop.R2N2_CENTRE_OFFSET,
-                grabcut: bool = True, matte: bool = True) -> list[Prepared | ImageError]:
+                grabcut: bool = True, matte: float = MATTE_FADE) -> list[Prepared | ImageError]:
     """Each photo's network input, with its square chosen by ``bbox`` (for every photo) if given, else by
     ``crop``: ``centre`` the largest centred square; ``alpha`` (the default) the square around the object's
     alpha box (:mod:`psvh.predict.autocrop`, R2N2's margin) where the alpha is meaningful, else the centred
@@ -81,9 +81,11 @@ def crop_photos(model, photos: Sequence[Photo], *, bbox: tuple[int, int, int, in
     (:func:`search_photo`), with R2N2's margin, and the centred square, with a logged warning, where no
     window's silhouette has an object; with a ``locator`` (:mod:`psvh.predict.locator`), the box it finds
     instead (``crop_method`` ``locator``; sharpened by GrabCut with ``grabcut``,
-    :func:`psvh.predict.locator.locate_photo`), and with ``matte`` the photo's background outside GrabCut's cut
-    is replaced by white first (``matted``), as an image with alpha is composited on white: the nets were trained
-    on views on white and on photos, and segment and reconstruct better on white (README: the matte). Each
+    :func:`psvh.predict.locator.locate_photo`), and the photo's background outside GrabCut's cut is first faded
+    to white by ``matte`` (:func:`psvh.predict.images.matte_on_white`'s ``fade``: 1 plain white, as an image with
+    alpha is composited; 0 kept; the default :data:`~psvh.predict.images.MATTE_FADE` half of the way, which keeps
+    what the cut missed of the object in sight): the nets were trained on views on white and on photos, and
+    segment and reconstruct better on white (README: the matte). Each
     square around a found box is framed as training frames its
     views (:func:`psvh.predict.autocrop.margin_squares`, its centre ``centre_offset`` of the box's longer side
     from the box's: R2N2's views are centred a little above their object). The S-Net search is opt-in: the cpu
@@ -93,6 +95,8 @@ def crop_photos(model, photos: Sequence[Photo], *, bbox: tuple[int, int, int, in
     photo, or the :class:`ImageError` that photo raised (a ``bbox`` outside it)."""
     if crop not in CROPS:
         raise ValueError(f"crop={crop!r}: expected one of {CROPS}")
+    if not 0.0 <= float(matte) <= 1.0:
+        raise ValueError(f"matte={matte!r}: expected a fade in [0, 1] (0: no matte, 1: plain white)")
     from psvh.predict.locator import locate_photo  # here: python -m psvh.predict.locator imports this package
 
     out: list[Prepared | ImageError | None] = [None] * len(photos)
@@ -109,7 +113,7 @@ def crop_photos(model, photos: Sequence[Photo], *, bbox: tuple[int, int, int, in
             elif (found := (search_photo(model, photo, device) if locator is None
                             else locate_photo(locator, photo.rgb, device, grabcut=grabcut))).box is not None:
                 boxes[n] = (found.box, "silhouette" if locator is None else "locator")
-                if matte and found.alpha is not None:
+                if matte > 0 and found.alpha is not None:
                     mattes[n] = found.alpha
             else:
                 log.warning("%s: %s found no object (no pixel with p > %s); using the largest centred square "
@@ -123,10 +127,10 @@ def crop_photos(model, photos: Sequence[Photo], *, bbox: tuple[int, int, int, in
         order = sorted(boxes)
         squares = autocrop.margin_squares(np.array([boxes[n][0] for n in order]), offset=centre_offset)
         for n, square in zip(order, squares):
-            photo = photos[n].matted(mattes[n]) if n in mattes else photos[n]
+            photo = photos[n].matted(mattes[n], float(matte)) if n in mattes else photos[n]
             prep = prepare(photo, tuple(int(v) for v in square), focal)
             out[n] = dataclasses.replace(prep, bbox=None, crop_method=boxes[n][1], object_box=boxes[n][0],
-                                         matted=n in mattes)
+                                         matte=float(matte) if n in mattes else 0.0)
     return out
 
 
@@ -159,13 +163,13 @@ def predict_images(paths: Sequence[str | os.PathLike], model, out_dir: str | os.
                    writers: list[Writer] | None = None, mesh_formats: Sequence[str] = ("obj",),
                    vertex_colors: bool = False, locator: torch.nn.Module | None = None,
                    centre_offset: tuple[float, float] = autocrop.R2N2_CENTRE_OFFSET, grabcut: bool = True,
-                   matte: bool = True) -> dict:
+                   matte: float = MATTE_FADE) -> dict:
     """Reconstruct every image in ``paths`` with ``model`` (a :class:`psvh.model.PSVHModel`; ``hull``:
     ``predicted`` or ``none``, as the model was trained; ``refine``: V⁺, else V) into ``out_dir``; each square
     chosen by ``bbox``, else ``crop`` (``alpha``, ``auto`` or ``centre``: :func:`crop_photos`; ``locator``: the
     object locator ``auto`` uses, None for S-Net's window search; ``centre_offset``: where a found box's square
-    is centred; ``grabcut``: the locator's box sharpened by GrabCut; ``matte``: the photo's background outside
-    GrabCut's cut replaced by white, :func:`crop_photos`).
+    is centred; ``grabcut``: the locator's box sharpened by GrabCut; ``matte``: how far the photo's background
+    outside GrabCut's cut is faded to white, :func:`crop_photos`).
 
     ``writers`` default to :func:`psvh.predict.writers.default_writers` at ``threshold`` (meshes in
     ``mesh_formats``, GLB/PLY coloured from the input view with ``vertex_colors``); each is closed at the

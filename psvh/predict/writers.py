@@ -138,14 +138,15 @@ def pose_record(prediction: Prediction, threshold: float) -> dict:
     """The contents of ``NAME_pose.json``: camera, crop and what ``threshold`` keeps, as plain JSON values.
     ``crop_box``: the square fed to the network, ``crop_method`` how it was chosen (alpha, silhouette, bbox,
     centre), ``object_box`` the box it was made around (None for centre), ``bbox`` the ``--bbox`` given; all in
-    original pixels, x1/y1 exclusive; ``matted``: the background outside the object's matte was made white."""
+    original pixels, x1/y1 exclusive; ``matte``: how far the background outside the object's matte was faded to
+    white (0: not matted; :func:`psvh.predict.images.matte_on_white`)."""
     prep, pose = prediction.prep, prediction.pose
     mesh = prediction.mesh(threshold)
     return {"source": str(prediction.source), "euler_deg": [float(a) * 360.0 for a in pose[:3]],
             "euler_convention": "R = Rz(θ3)·Rx(θ2)·Ry(θ1), camera x right, y down, z forward (psvh.geometry)",
             "pose": [float(x) for x in pose], "R": prediction.R.tolist(), "t": prediction.t.tolist(),
             "K": prep.K.tolist(), "crop_box": prep.crop_box, "crop_method": prep.crop_method,
-            "object_box": prep.object_box, "bbox": prep.bbox, "matted": bool(prep.matted),
+            "object_box": prep.object_box, "bbox": prep.bbox, "matte": float(prep.matte),
             "image_size": list(prep.size),
             "threshold": threshold, "occupied_voxels": int(prediction.occupied(threshold).sum()),
             "faces": 0 if mesh is None else int(len(mesh.faces))}

@@ -93,6 +93,10 @@ def test_default_crop_uses_the_locator_beside_the_checkpoint(tmp_path, checkpoin
     assert "automatic crop: object locator" in capsys.readouterr().out
     info = json.loads((tmp_path / "auto" / "small_pose.json").read_text())
     assert info["crop_method"] == "locator" and max(abs(a - b) for a, b in zip(info["object_box"], box)) <= 4
+    assert info["matte"] == 0.5                                         # the default fade
+    assert main([str(tmp_path / "small.png"), "--ckpt", str(checkpoint), "--out", str(tmp_path / "plain"),
+                 "--no-matte"]) == 0
+    assert json.loads((tmp_path / "plain" / "small_pose.json").read_text())["matte"] == 0.0
     assert main([str(tmp_path / "small.png"), "--ckpt", str(checkpoint), "--out", str(tmp_path / "alpha"),
                  "--crop", "alpha"]) == 0
     assert json.loads((tmp_path / "alpha" / "small_pose.json").read_text())["crop_method"] == "centre"
@@ -112,6 +116,20 @@ def test_no_checkpoint_exits_2_with_sentence(tmp_path, monkeypatch, capsys, save
 def test_bad_numbers_exit_2(tmp_path, capsys, flags):
     assert main([str(tmp_path / "x.png"), *flags]) == 2
     assert "need --batch-size ≥ 1, 0 < --threshold < 1 and --focal > 0" in capsys.readouterr().err
+
+
+def test_matte_fade_options(capsys):
+    """--matte FADE in [0, 1] (default 0.5), --no-matte is --matte 0; a fade outside [0, 1] or both flags at
+    once are usage errors."""
+    from psvh.predict.cli import _parser
+
+    parse = _parser().parse_args
+    assert parse(["x.png"]).matte == 0.5 and parse(["x.png", "--matte", "1"]).matte == 1.0
+    assert parse(["x.png", "--no-matte"]).matte == 0.0
+    for bad in (["--matte", "1.5"], ["--matte", "0.3", "--no-matte"]):
+        with pytest.raises(SystemExit):
+            parse(["x.png", *bad])
+    assert "a fade in [0, 1]" in capsys.readouterr().err
 
 
 def test_unknown_mesh_format_exits_2(tmp_path, capsys):

@@ -119,3 +119,23 @@ def test_matte_on_white_blends_by_alpha():
     np.testing.assert_allclose(out[0, 2], expected, atol=1)
     with pytest.raises(ValueError, match="alpha must be"):
         matte_on_white(rgb, alpha.T)
+
+
+def test_matte_fade_takes_the_background_part_of_the_way_to_white():
+    """fade f: the background (alpha 0) goes f of the way to white, the object (alpha 255) keeps its colour, a
+    half-transparent edge lies between (its (1 − a) share faded by f); f 0 returns the image, f 1 is the plain
+    composite; a fade outside [0, 1] is refused."""
+    from psvh.predict.images import matte_on_white
+
+    colour = np.array((10, 100, 200))
+    rgb = Image.fromarray(np.full((1, 3, 3), colour, np.uint8))
+    alpha = np.array([[0, 255, 128]], np.uint8)
+    for fade in (0.0, 0.25, 0.5, 1.0):
+        out = np.asarray(matte_on_white(rgb, alpha, fade)).astype(float)
+        np.testing.assert_allclose(out[0, 0], colour + fade * (255 - colour), atol=1.5)
+        np.testing.assert_array_equal(out[0, 1], colour)
+        a = 128 / 255
+        np.testing.assert_allclose(out[0, 2], colour + (1 - a) * fade * (255 - colour), atol=1.5)
+    np.testing.assert_array_equal(np.asarray(matte_on_white(rgb, alpha, 0.0)), np.asarray(rgb))
+    with pytest.raises(ValueError, match="fade"):
+        matte_on_white(rgb, alpha, 1.5)

@@ -41,7 +41,7 @@ def test_nothing_found_on_an_empty_photo():
 
 
 def test_crop_photos_with_a_locator_crops_around_its_box(model):
-    from psvh.predict.images import Photo
+    from psvh.predict.images import MATTE_FADE, Photo
     from psvh.predict.reconstruct import crop_photos
 
     box = [250, 30, 330, 110]
@@ -114,10 +114,11 @@ def test_resolve_locator_given_beside_the_model_or_none(tmp_path):
 
 
 def test_the_automatic_crop_mattes_the_photo_on_white(model):
-    """A dark object on a light textured photo, found by the oracle locator: with the matte (the default) the
-    network input is white wherever the object is not (GrabCut's cut becomes the photo's alpha), and the object
-    keeps its colour; ``matte=False`` keeps the texture; the pose record says which."""
-    from psvh.predict.images import Photo
+    """A dark object on a light textured photo, found by the oracle locator: with the matte at 1 the network
+    input is white wherever the object is not (GrabCut's cut becomes the photo's alpha), and the object keeps its
+    colour; at the default fade (0.5) the texture is there halfway to white; ``matte=0`` keeps the texture as it
+    is; the pose record says which; a fade outside [0, 1] is refused."""
+    from psvh.predict.images import MATTE_FADE, Photo
     from psvh.predict.reconstruct import crop_photos
     from psvh.predict.writers import pose_record
     from psvh.predict.prediction import Prediction
@@ -128,8 +129,10 @@ def test_the_automatic_crop_mattes_the_photo_on_white(model):
     canvas[box[1]:box[3], box[0]:box[2]] = 0
     photo = Photo(path=Path("photo.png"), rgb=Image.fromarray(canvas), alpha=None)
     matted, plain = (crop_photos(model, [photo], crop="auto", locator=DarkIsObject(), matte=m)[0]
-                     for m in (True, False))
-    assert matted.matted and not plain.matted and matted.crop_box == plain.crop_box
+                     for m in (1.0, 0.0))
+    faded = crop_photos(model, [photo], crop="auto", locator=DarkIsObject())[0]
+    assert matted.matte == 1.0 and plain.matte == 0.0 and faded.matte == MATTE_FADE == 0.5
+    assert matted.crop_box == plain.crop_box == faded.crop_box
     x0, y0, x1, y1 = matted.crop_box
     scale = 128 / (x1 - x0)
     inner = [round((v - o) * scale) for v, o in zip(box, (x0, y0, x0, y0))]       # the object on the 128² input
@@ -139,8 +142,13 @@ def test_the_automatic_crop_mattes_the_photo_on_white(model):
     assert (image[:, outside] == 1.0).all()                            # white off the object
     assert noisy[:, outside].std() > 0.05                              # the texture, without the matte
     assert image[:, inner[1] + 2:inner[3] - 2, inner[0] + 2:inner[2] - 2].max() < 0.05   # the object as it is
+    half = faded.image.numpy()[:, outside]                             # halfway (within 8-bit rounding twice)
+    np.testing.assert_allclose(half, (noisy[:, outside] + 1.0) / 2, atol=1.5 / 255)
+    assert faded.image.numpy()[:, inner[1] + 2:inner[3] - 2, inner[0] + 2:inner[2] - 2].max() < 0.05
+    with pytest.raises(ValueError, match="fade"):
+        crop_photos(model, [photo], crop="auto", locator=DarkIsObject(), matte=2.0)
     record = pose_record(Prediction(Path("photo.png"), matted, np.zeros((4, 4, 4), np.float32),
                                     np.zeros((128, 128), np.float32), np.zeros(6, np.float32), np.eye(3), np.zeros(3)),
                          0.4)
-    assert record["matted"] is True and record["crop_method"] == "locator"
+    assert record["matte"] == 1.0 and record["crop_method"] == "locator"
     np.testing.assert_array_equal(matted.preview, plain.preview)       # the recording shows the photo as given
