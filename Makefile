@@ -5,6 +5,9 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.psvh-installed
 TORCH_CPU ?= torch==2.13.0
 ARGS   ?=
+# pytest workers (pytest-xdist): the suite is mostly single-threaded work (imports, subprocesses, small tensors),
+# so one worker per core; TEST_WORKERS=0 runs it in one process.
+TEST_WORKERS ?= auto
 
 .PHONY: install run test ablations bench gpu-check clean
 
@@ -23,7 +26,7 @@ run: $(STAMP)
 	$(PY) -m psvh.run +stage=finetune $(ARGS)
 
 test: $(STAMP)
-	$(PY) -m pytest -q $(ARGS)
+	$(PY) -m pytest -q -n $(TEST_WORKERS) $(ARGS)
 
 ablations: $(STAMP)
 	$(PY) -m psvh.ablations $(ARGS)

@@ -2,11 +2,33 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def _share_the_cores_between_workers() -> None:
+    """Under pytest-xdist (``make test``: a worker per core) each worker, and every process it starts, gets its
+    share of the cores as its thread count: each of them at torch's default (all cores) would oversubscribe the
+    CPU, and its spinning OpenMP threads cost more than the second worker gains. Set here, at import, before
+    any test module imports torch; a thread count the caller set is kept."""
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0"))
+    if workers > 1:
+        for var in THREAD_VARS:
+            os.environ.setdefault(var, str(max(1, (os.cpu_count() or 1) // workers)))
+
+
+_share_the_cores_between_workers()
+
+
+def pytest_collection_modifyitems(items):
+    """The ``slow`` end-to-end tests first (a stable sort keeps the order otherwise): run last, the longest of
+    them would leave one xdist worker busy while the other idles."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
 
 
 @pytest.fixture(scope="session", autouse=True)

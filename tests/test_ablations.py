@@ -379,6 +379,7 @@ def in_process(monkeypatch):
     root.handlers[:], root.level = handlers, level
 
 
+@pytest.mark.slow
 def test_smoke_sweep_end_to_end(tmp_path, monkeypatch, in_process, tiny_overrides, real_r2n2_root):
     """``make ablations`` on the tiny dataset (1 step per stage), narrowed to the two ablations that share one
     chain (full, no_finetune: 3 stages to train, not 8; every ablation file is swept in

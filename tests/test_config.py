@@ -261,6 +261,7 @@ def test_unknown_choice_lists_the_options(tmp_path, override, group):
         assert f"\t{option}\n" in proc.stderr, proc.stderr
 
 
+@pytest.mark.slow
 def test_missing_stage_exits_2_with_a_hint(tmp_path):
     proc = _run_cli(cwd=tmp_path)
     assert proc.returncode == 2

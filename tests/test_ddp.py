@@ -28,6 +28,7 @@ def run(args: list[str], output_root: Path, run_dir: Path) -> subprocess.Complet
                           capture_output=True, text=True, timeout=420)
 
 
+@pytest.mark.slow
 def test_two_process_ddp_trains_and_evaluates_like_one_process(tmp_path, shared_dataset_cache):
     ddp = ["trainer=ddp", "trainer.devices=2"]
     short = ["training.coarse.max_steps=4", "training.coarse.val_check_interval=4"]

@@ -229,6 +229,7 @@ def test_rerun_recording_reads_back(chain):
             assert refined <= entities if name != "coarse" else not refined & entities, name
 
 
+@pytest.mark.slow
 def test_cli_eval_of_a_checkpoint_writes_metrics(chain, tiny_overrides):
     """``python -m psvh.run +stage=eval stage.ckpt=<finetune final.ckpt>``: evaluates, trains nothing."""
     ckpt = chain.stages["finetune"] / "final.ckpt"
@@ -318,6 +319,7 @@ class _Weights(Callback):
         self.steps.append({k: v.detach().clone() for k, v in module.named_parameters()})
 
 
+@pytest.mark.slow
 def test_ema_checkpoint_holds_the_average_of_the_steps_weights(tmp_path, compose_psvh, tiny_overrides,
                                                                monkeypatch):
     """training.coarse.ema_decay=d: final.ckpt holds avg_1 = w_1, avg_k = d·avg_(k−1) + (1 − d)·w_k over

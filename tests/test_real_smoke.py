@@ -11,11 +11,14 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[1]
 ONE_STEP = [f"training.{stage}.{key}=1" for stage in ("coarse", "refine", "finetune")
             for key in ("max_steps", "val_check_interval")]
 
 
+@pytest.mark.slow
 def test_paper_preset_on_real_r2n2_runs_every_stage(real_r2n2_root, tmp_path):
     args = ["+stage=finetune", "data=r2n2", f"data.root={real_r2n2_root}", "data.categories=[airplane,car,chair]",
             "model=paper", "training=paper", "experiment=smoke", "data.splits=all",

@@ -29,6 +29,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.conftest import THREAD_VARS
+
 REFERENCE = Path(__file__).resolve().parent / "reference"
 REPO = Path(__file__).resolve().parents[1]
 RECORD = os.environ.get("PSVH_RECORD_REFERENCE") == "1"
@@ -88,6 +90,7 @@ def assert_close(actual, expected, rtol: float, atol: float, what: str, new_entr
     assert not bad, f"{what}: {len(bad)} values differ from the reference, e.g. {bad[:5]}"
 
 
+@pytest.mark.slow
 def test_stage_keys_match_reference(compose_psvh):
     from psvh.pipeline import stage_chain, stage_key
 
@@ -104,6 +107,8 @@ def test_stage_keys_match_reference(compose_psvh):
 def _run(*args: str, root: Path) -> Path:
     run_dir = root / "run"
     env = dict(os.environ, PSVH_OUTPUT_ROOT=str(root))
+    for var in THREAD_VARS:  # torch's default threads, as the reference was recorded (not an xdist worker's share)
+        env.pop(var, None)
     result = subprocess.run([sys.executable, "-m", "psvh.run", *args, f"hydra.run.dir={run_dir}"], cwd=REPO,
                             env=env, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-3000:]
@@ -131,6 +136,7 @@ def test_training_losses_match_reference(tiny_overrides, compose_psvh, tmp_path)
     assert_close(losses, expected, rtol=1e-3, atol=1e-6, what="training losses")
 
 
+@pytest.mark.slow
 def test_smoke_metrics_match_reference(tmp_path):
     recorded = REFERENCE / "smoke_metrics.json"
     if not RECORD and recorded.is_file():  # skip before training when this CPU is not the recording one

@@ -112,6 +112,7 @@ def _global_step(path: Path) -> int:
     return int(torch.load(path, map_location="cpu", weights_only=False)["global_step"])
 
 
+@pytest.mark.slow
 def test_sigkill_mid_stage_resumes_from_last_checkpoint(tmp_path):
     args = ["+stage=coarse", *SMOKE, "training.coarse.max_steps=20", "training.coarse.val_check_interval=20",
             "training.checkpoint_every_n_steps=5", "evaluate=false"]
@@ -139,6 +140,7 @@ def test_sigkill_mid_stage_resumes_from_last_checkpoint(tmp_path):
     assert killed_at <= 20
 
 
+@pytest.mark.slow
 def test_same_seed_gives_identical_metrics(tmp_path, compose_psvh, tiny_overrides):
     from psvh.pipeline import run_pipeline
 
@@ -175,6 +177,7 @@ def _one_line_error(result: subprocess.CompletedProcess) -> str:
     return text
 
 
+@pytest.mark.slow
 def test_error_missing_dataset_root(tmp_path):
     text = _one_line_error(psvh_run("+stage=coarse", "data=r2n2", f"data.root={tmp_path}/nope", output_root=tmp_path))
     assert "does not exist" in text and "data.root" in text

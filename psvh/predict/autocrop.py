@@ -12,7 +12,7 @@ How :func:`psvh.predict.reconstruct.crop_photos` uses them (``--crop auto``, the
 2. **locator**: otherwise, with the object locator (:mod:`psvh.predict.locator`), the largest connected
    component of its silhouette of the whole image padded to a square (:func:`padded_square`), looked at once more
    in its square, where GrabCut sharpens the box and cuts the object out (:mod:`psvh.predict.grabcut`; the
-   photo is made white outside the cut, its matte);
+   photo's background is faded to white outside the cut, its matte);
    **silhouette**: without one (``--locator none``), S-Net looks through square windows of several sizes
    (:mod:`psvh.predict.window_search`: the whole image padded with white to a square,
    :func:`padded_square`, and smaller squares on a grid); in the window whose silhouette looks most like a

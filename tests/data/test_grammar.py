@@ -131,6 +131,7 @@ def test_diversity_cli_tiny(capsys):
     assert "chair" in out and "mean" in out and "time:" in out
 
 
+@pytest.mark.slow
 def test_no_category_collapses_to_templates():
     """Mean nearest-training-shape IoU at 30 models per category (seed 0) stays below COLLAPSE_BOUND."""
     res = diversity(version=2, models_per_category=30, seed=0)
