@@ -4,8 +4,8 @@ Usage::
 
     python -m psvh.predict chair.jpg plane.png photos/ [--ckpt CKPT] [--out DIR] [--crop {auto,alpha,centre}]
                            [--bbox x0 y0 x1 y1] [--focal F] [--mesh-format obj[,glb,ply]] [--vertex-colors]
-                           [--locator PATH|none] [--no-grabcut] [--matte FADE|--no-matte] [--batch-size 16] [--threshold 0.4]
-                           [--category NAME] [--device auto]
+                           [--locator PATH|none] [--no-grabcut] [--matte FADE|--no-matte] [--batch-size 16]
+                           [--threshold 0.4] [--category NAME] [--device auto]
 
 A folder argument stands for the ``*.png``/``*.jpg``/``*.jpeg`` files in it. ``--ckpt`` defaults to the
 newest ``final.ckpt`` under ``$PSVH_OUTPUT_ROOT/stages/finetune-*/`` (``outputs/`` when unset) whose stored
@@ -35,14 +35,14 @@ Which square (``crop_method`` in ``NAME_pose.json``; :mod:`psvh.predict.autocrop
   GrabCut (:mod:`psvh.predict.grabcut`; ``--no-grabcut`` keeps the silhouette's box); the cut is also the
   photo's matte: outside it the photo's background is faded half of the way to white before the square is cut
   out (``--matte FADE``: 1 plain white, as an image with alpha is composited; 0.5 the default, which keeps what
-  the cut missed of the object in sight; ``--no-matte`` keeps the background; ``matte`` in ``NAME_pose.json``). Without a locator,
-  images without alpha get ``centre``, and the command says how to train one. ``--locator none``:
-  ``silhouette`` instead, S-Net on square windows of several sizes (the whole image padded to a square, and
-  squares of 1, 0.7, 0.5, 0.35 × the shorter side on a grid of stride ≤ a third of their side, each resized
-  to 128²), each silhouette scored by how much it looks like a training view (confident, its largest connected
-  component's box spanning about 88/128 of the window, centred, not touching the border); the best window's
-  box (p > 0.5, largest component), mapped back to the photo's pixels, looked at once more in the square with
-  R2N2's margin around it — opt-in: the cpu preset's S-Net does not segment on backgrounds unlike training's,
+  the cut missed of the object in sight; ``--no-matte`` keeps the background; ``matte`` in ``NAME_pose.json``).
+  Without a locator, images without alpha get ``centre``, and the command says how to train one.
+  ``--locator none``: ``silhouette`` instead, S-Net on square windows of several sizes (the whole image padded to a
+  square, and squares of 1, 0.7, 0.5, 0.35 × the shorter side on a grid of stride ≤ a third of their side, each
+  resized to 128²), each silhouette scored by how much it looks like a training view (confident, its largest
+  connected component's box spanning about 88/128 of the window, centred, not touching the border); the best
+  window's box (p > 0.5, largest component), mapped back to the photo's pixels, looked at once more in the square
+  with R2N2's margin around it — opt-in: the cpu preset's S-Net does not segment on backgrounds unlike training's,
   and on the authors' 8 demo inputs (already framed) the search picked a part of the image for most of them.
   Where the locator or the search finds no object: ``centre``, with a logged warning.
 * ``--crop alpha``: ``alpha`` where the image has a meaningful alpha channel, else ``centre``.

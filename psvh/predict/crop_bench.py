@@ -4,8 +4,8 @@ Usage::
 
     python -m psvh.predict.crop_bench --ckpt CKPT [--objects 80] [--views 4] [--out DIR] [--frame 400 300]
                                       [--max-area 0.25] [--seed 0] [--batch-size 16] [--device auto]
-                                      [--locator PATH] [--centre-offset DX DY] [--no-grabcut] [--matte FADE | --no-matte]
-                                      [--test-data KEY=VALUE ...]
+                                      [--locator PATH] [--centre-offset DX DY] [--no-grabcut]
+                                      [--matte FADE | --no-matte] [--test-data KEY=VALUE ...]
 
 Test views come from the data the checkpoint's stored config points at (its ``data``, or ``test_data`` merged
 over it, as :func:`psvh.pipeline.evaluation_datamodule` evaluates; ``--test-data KEY=VALUE ...`` sets fields of

@@ -14,8 +14,8 @@ object, those above ``sure`` as certain object, the rest as probable background,
 the square resized to ``size``² (bicubic, as the network input is made); the box is that of the largest
 connected component of what it calls object, mapped back to original pixels (:func:`grabcut_cut`), and that
 component, resized to the square in original pixels, is the object's alpha matte (:meth:`Cut.alpha`: the
-automatic crop fades the photo's background to white outside it). The cut itself is OpenCV's, its random k-means start seeded
-before each cut, so a photo's box does not depend on the photos cut before it.
+automatic crop fades the photo's background to white outside it). The cut itself is OpenCV's, its random k-means
+start seeded before each cut, so a photo's box does not depend on the photos cut before it.
 
 Boxes and squares are ``[x0, y0, x1, y1]`` in integer pixels, x1/y1 exclusive (:mod:`psvh.predict.autocrop`);
 probabilities (S, S) on the network's S² input of the square, row = y, column = x.

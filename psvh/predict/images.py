@@ -58,10 +58,10 @@ def to_rgb_on_white(image: Image.Image) -> Image.Image:
 def matte_on_white(rgb: Image.Image, alpha: np.ndarray, fade: float = 1.0) -> Image.Image:
     """The RGB image ``rgb`` with its background faded to white outside ``alpha`` (H, W) uint8, a matte of its
     object: each pixel becomes ``a·rgb + (1 − a)·(fade·white + (1 − fade)·rgb)`` with ``a = alpha / 255``.
-    ``fade`` 1 replaces the background by plain white, as an image with alpha is composited (:func:`to_rgb_on_white`);
-    0.5 takes it half of the way, so that what the matte missed of the object (a thin leg, a wing tip) is still
-    seen, at half its contrast; 0 returns the image. This is compositing on white with the alpha
-    ``255 − fade·(255 − alpha)``, which is how it is computed (rounded to 8 bits)."""
+    ``fade`` 1 replaces the background by plain white, as an image with alpha is composited
+    (:func:`to_rgb_on_white`); 0.5 takes it half of the way, so that what the matte missed of the object (a thin
+    leg, a wing tip) is still seen, at half its contrast; 0 returns the image. This is compositing on white with
+    the alpha ``255 − fade·(255 − alpha)``, which is how it is computed (rounded to 8 bits)."""
     alpha = np.asarray(alpha, np.uint8)
     if alpha.shape != (rgb.size[1], rgb.size[0]):
         raise ValueError(f"alpha must be (H, W) = {(rgb.size[1], rgb.size[0])}, got {alpha.shape}")
