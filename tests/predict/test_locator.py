@@ -41,7 +41,7 @@ def test_nothing_found_on_an_empty_photo():
 
 
 def test_crop_photos_with_a_locator_crops_around_its_box(model):
-    from psvh.predict.images import MATTE_FADE, Photo
+    from psvh.predict.images import Photo
     from psvh.predict.reconstruct import crop_photos
 
     box = [250, 30, 330, 110]
