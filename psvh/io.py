@@ -36,3 +36,17 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     atomic_write_bytes(path, text.encode())
+
+
+def atomic_write_png(path: str | os.PathLike, image, optimize: bool = False) -> None:
+    """``image`` (a PIL image, or an (H, W) / (H, W, 3) uint8 array: 8-bit grey or RGB) as a PNG at ``path``,
+    written atomically; no metadata chunks, so the same pixels give the same bytes. ``optimize``: PIL's smaller,
+    slower encoding (figures kept in the repository)."""
+    import io
+
+    from PIL import Image
+
+    buffer = io.BytesIO()
+    (image if isinstance(image, Image.Image) else Image.fromarray(image)).save(buffer, format="PNG",
+                                                                                optimize=optimize)
+    atomic_write_bytes(path, buffer.getvalue())

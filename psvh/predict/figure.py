@@ -32,7 +32,6 @@ columns. The PNG is written atomically (:mod:`psvh.io`). Exit codes are those of
 from __future__ import annotations
 
 import argparse
-import io
 import json
 import math
 import sys
@@ -44,7 +43,7 @@ import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 from psvh.geometry import R2N2_DISTANCE_SCALE
-from psvh.io import atomic_write_bytes
+from psvh.io import atomic_write_png
 from psvh.predict.images import INPUT_SIZE, expand_inputs, read_photo
 from psvh.predict.reconstruct import CROPS, safe_names
 
@@ -179,12 +178,6 @@ def assemble(rows: list[list[Image.Image]], labels: tuple[str, ...] | None = Non
     return grid
 
 
-def write_png(image: Image.Image, path: str | Path) -> None:
-    buffer = io.BytesIO()
-    image.save(buffer, format="PNG", optimize=True)
-    atomic_write_bytes(path, buffer.getvalue())
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m psvh.predict.figure", description=__doc__.split("\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -229,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
         if not rows:
             print("error: no photo was reconstructed; no figure", file=sys.stderr)
             return 1
-    write_png(assemble(rows, column_labels(args.azimuth, args.elevation), args.rows), args.out)
+    atomic_write_png(args.out, assemble(rows, column_labels(args.azimuth, args.elevation), args.rows), optimize=True)
     print(f"figure: {len(rows)} rows of {len(rows[0])} cells ({math.ceil(len(rows) / args.rows)} blocks) → {args.out}")
     return rc
 

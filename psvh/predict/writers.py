@@ -24,10 +24,9 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-from PIL import Image
 
 from psvh.data.binvox import write_binvox
-from psvh.io import atomic_write_bytes, atomic_write_text
+from psvh.io import atomic_write_bytes, atomic_write_png, atomic_write_text
 from psvh.predict.prediction import Prediction
 
 RRD_NAME = "predictions.rrd"
@@ -38,13 +37,6 @@ def to_uint8(x: np.ndarray) -> np.ndarray:
     """Values in [0, 1] (clipped) → uint8, rounded (as :func:`psvh.callbacks.rerun_entities.to_uint8`, which
     cannot be imported without rerun-sdk)."""
     return (np.clip(x, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
-
-
-def write_png(path: Path, pixels: np.ndarray) -> None:
-    """``pixels`` (H, W) or (H, W, 3) uint8 as an 8-bit grey or RGB PNG at ``path``, written atomically."""
-    buffer = io.BytesIO()
-    Image.fromarray(pixels).save(buffer, format="PNG")
-    atomic_write_bytes(path, buffer.getvalue())
 
 
 class Writer:
@@ -131,7 +123,7 @@ class SilhouettePngWriter(Writer):
         self.out_dir = Path(out_dir)
 
     def write(self, name: str, prediction: Prediction) -> None:
-        write_png(self.out_dir / f"{name}_silhouette.png", to_uint8(prediction.silhouette))
+        atomic_write_png(self.out_dir / f"{name}_silhouette.png", to_uint8(prediction.silhouette))
 
 
 def pose_record(prediction: Prediction, threshold: float) -> dict:
@@ -160,7 +152,7 @@ class InputPngWriter(Writer):
         self.out_dir = Path(out_dir)
 
     def write(self, name: str, prediction: Prediction) -> None:
-        write_png(self.out_dir / f"{name}_input.png", to_uint8(prediction.prep.image.numpy().transpose(1, 2, 0)))
+        atomic_write_png(self.out_dir / f"{name}_input.png", to_uint8(prediction.prep.image.numpy().transpose(1, 2, 0)))
 
 
 class PoseJsonWriter(Writer):
