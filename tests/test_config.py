@@ -19,7 +19,7 @@ EXPECTED_CHOICES = {
     "data": {"synthetic", "r2n2"}, "model": {"cpu", "paper"}, "hull": {"default"},
     "ablation": {"full", "no_hull", "gt_hull", "no_prob_maps", "no_finetune"}, "training": {"default", "paper"},
     "trainer": {"cpu", "gpu", "ddp"}, "logger": {"csv", "tensorboard", "none"},
-    "callbacks": {"default", "none", "rerun"}, "experiment": {"smoke", "augment", "probe", "sim_to_real", "vnet16"},
+    "callbacks": {"default", "none", "rerun"}, "experiment": {"smoke", "augment", "probe", "short", "sim_to_real", "vnet16"},
     "stage": {"coarse", "refine", "finetune", "eval"}, "paths": {"default"},
 }
 RNET_INPUTS = {"full": 4, "no_hull": 1, "gt_hull": 4, "no_prob_maps": 2, "no_finetune": 4}
