@@ -50,6 +50,7 @@ def write_example_meshes(out: str | Path, category: str, count: int = 30, seed: 
     if fmt not in FORMATS:
         raise ValueError(f"unknown format {fmt!r}; expected one of {FORMATS}")
     out = Path(out)
+    # a stream of its own (the trailing 17 sets it apart from the data generator's), one per category
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), sorted(CATEGORIES).index(category), 17]))
     paths = []
     for n in range(int(count)):
