@@ -10,8 +10,8 @@ normalised frame (+y up, front +x, bounding-box centre at the origin, diagonal 1
 needs no ``--up`` / ``--front``), its parts concatenated into one mesh as they are (overlapping solids: like CAD
 exports, not watertight as a whole), each part's colour (:attr:`Shape.colors <psvh.data.shapes.Shape>`, RGB in
 [0, 1], as the renderer takes it) as 8-bit face colours. Files are ``OUT/<category>_<NNN>.<format>``, written
-atomically; the same ``--seed`` gives the same files. GLB, PLY and OBJ keep the colours, OFF and STL the geometry only
-(``prepare`` renders those grey). The seed stream is not the embedded data's, so these objects are new ones.
+atomically; the same ``--seed`` gives the same files. GLB, PLY and OBJ keep the colours, OFF and STL the geometry
+only (``prepare`` renders those grey). The seed stream is not the embedded data's, so these objects are new ones.
 """
 
 from __future__ import annotations

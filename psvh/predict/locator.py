@@ -105,6 +105,7 @@ def train_locator(model_ckpt: str | Path, steps: int = STEPS, batch_size: int = 
     datamodule.setup("fit")
     views = datamodule.datasets["train"].index.rgba
     backgrounds = load_backgrounds(cfg.data.get("backgrounds_dir"), pool="train")
+    scenes = LocatorScenes(views, backgrounds, seed=seed, recolour=recolour)  # checks its arguments: before any write
     own = OmegaConf.to_container(cfg.model.snet, resolve=True)
     net_config = own if snet == "model" else OmegaConf.to_container(snet_config(snet), resolve=True)
     start = "the model's S-Net" if net_config == own else "random"
@@ -116,8 +117,7 @@ def train_locator(model_ckpt: str | Path, steps: int = STEPS, batch_size: int = 
     L.seed_everything(seed, workers=True, verbose=False)
     net = build_locator(net_config, model.snet.state_dict() if start != "random" else None)
     module = LocateModule(net, lr=lr, total_steps=steps)
-    loader = DataLoader(LocatorScenes(views, backgrounds, seed=seed, recolour=recolour), batch_size=batch_size,
-                        num_workers=0)
+    loader = DataLoader(scenes, batch_size=batch_size, num_workers=0)
     cuda = torch.cuda.is_available()
     last = folder / "last.ckpt"
     trainer = L.Trainer(max_steps=steps, accelerator="gpu" if cuda else "cpu", devices=1, logger=False,

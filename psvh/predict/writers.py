@@ -152,7 +152,8 @@ class InputPngWriter(Writer):
         self.out_dir = Path(out_dir)
 
     def write(self, name: str, prediction: Prediction) -> None:
-        atomic_write_png(self.out_dir / f"{name}_input.png", to_uint8(prediction.prep.image.numpy().transpose(1, 2, 0)))
+        pixels = to_uint8(prediction.prep.image.numpy().transpose(1, 2, 0))
+        atomic_write_png(self.out_dir / f"{name}_input.png", pixels)
 
 
 class PoseJsonWriter(Writer):

@@ -71,6 +71,9 @@ def test_train_save_reuse_and_load(tmp_path, tiny_overrides, compose_psvh):
     ckpt.parent.mkdir()
     torch.save({"state_dict": {f"model.{k}": v for k, v in model.state_dict().items()},
                 "psvh": {"stage": "finetune", "config": OmegaConf.to_container(cfg, resolve=True)}}, ckpt)
+    with pytest.raises(ValueError, match="recolour"):                 # refused before anything is written
+        train_locator(ckpt, steps=2, batch_size=2, snet="model", recolour=1.5)
+    assert not locator_path(ckpt).parent.exists()
     final = train_locator(ckpt, steps=2, batch_size=2, snet="model")
     assert final == locator_path(ckpt) == tmp_path / "finetune-x" / "locator" / "final.ckpt"
     settings = OmegaConf.load(final.parent / "locator.yaml")
